@@ -8,7 +8,7 @@ Prints:
 - one exact binning pass, one per-bead force split and one air solve on that bed, against a
   plain numpy linear-hat binning of the same beads.
 
-Usage: ``python3 benchmarks/coupling.py [--steps 600] [--section-length-m 0.02]``.
+Usage: ``python3 benchmarks/coupling.py [--steps 600] [--rounds 3] [--section-length-m 0.02]``.
 The first run settles and caches the bed (minutes); later runs reuse it.
 """
 from __future__ import annotations
@@ -83,6 +83,7 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=600, help="plugged-stage steps per run")
     ap.add_argument("--section-length-m", type=float, default=20e-3)
+    ap.add_argument("--rounds", type=int, default=3, help="interleaved rounds (best of)")
     ap.add_argument("--out", default=None, help="directory for the run directories")
     args = ap.parse_args(argv)
 
@@ -97,34 +98,41 @@ def main(argv=None):
                       "thermo_interval_s": 1.0}}
     print(f"benchmark: {args.steps} plugged steps per run, section {args.section_length_m * 1e3:g} mm "
           f"(run dirs in {out})", file=sys.stderr, flush=True)
-    runs = {}
-    runs["uncoupled_a"] = _timed_run(cfg, out / "uncoupled_a", None, "uncoupled")
-    runs["n1"] = _timed_run(cfg, out / "n1", {"coupling_interval_steps": 1}, "coupled N=1")
-    runs["n10"] = _timed_run(cfg, out / "n10", {"coupling_interval_steps": 10}, "coupled N=10")
-    runs["fixes"] = _timed_run(cfg, out / "fixes", "fixes_only", "force fixes only")
-    runs["uncoupled_b"] = _timed_run(cfg, out / "uncoupled_b", None, "uncoupled (again)")
-    n_beads = runs["n1"]["settled"]["n_beads"]
+    # Rounds of interleaved runs, best of each (the minimum is the run least disturbed by
+    # other processes on a shared machine; interleaving spreads slow drifts over all configs).
+    configs = (("uncoupled", None, "uncoupled"), ("n1", {"coupling_interval_steps": 1}, "coupled N=1"),
+               ("n10", {"coupling_interval_steps": 10}, "coupled N=10"),
+               ("fixes", "fixes_only", "force fixes only"))
+    trials = {key: [] for key, _, _ in configs}
+    for r in range(args.rounds):
+        for key, air, label in configs:
+            trials[key].append(_timed_run(cfg, out / f"{key}_{r}", air, f"{label} (round {r + 1})"))
     steps = args.steps
+    n_beads = trials["n1"][0]["settled"]["n_beads"]
+
     def per_step(key, what):
-        return runs[key]["memory"][what] / steps
-    print(f"beads: {n_beads}, {steps} steps per run; CPU time = user + sys of the worker over the "
-          "stepping (robust to other jobs), wall time alongside")
+        return min(t["memory"][what] for t in trials[key]) / steps
+
+    print(f"beads: {n_beads}, {steps} steps per run, best of {args.rounds} interleaved rounds; CPU "
+          "time = user + sys of the worker over the stepping (robust to other jobs), wall alongside")
     for what in ("cpu_s", "wall_s"):
-        base = 0.5 * (per_step("uncoupled_a", what) + per_step("uncoupled_b", what))
-        spread = abs(per_step("uncoupled_a", what) / per_step("uncoupled_b", what) - 1)
-        print(f"[{what[:-2]}] uncoupled {base * 1e3:.3f} ms/step (two runs, spread {spread * 100:.1f} %)")
-        print(f"[{what[:-2]}] LIGGGHTS force fixes alone (property/atom + addforce v_air_fz, no "
+        base = per_step("uncoupled", what)
+        times = [t["memory"][what] / steps for t in trials["uncoupled"]]
+        print(f"[{what[:-2]}] uncoupled {base * 1e3:.3f} ms/step (rounds spread "
+              f"{(max(times) / min(times) - 1) * 100:.1f} %)")
+        print(f"[{what[:-2]}] LIGGGHTS force fixes alone (couple/cfd/force/implicit, no "
               f"Python): {per_step('fixes', what) * 1e3:.3f} ms/step, ratio {per_step('fixes', what) / base:.3f}")
         for key, target in (("n1", 1.10), ("n10", 1.02)):
             ratio = per_step(key, what) / base
             print(f"[{what[:-2]}] coupled {key.upper()}: {per_step(key, what) * 1e3:.3f} ms/step, "
                   f"ratio {ratio:.3f} (target <= {target}: {'met' if ratio <= target else 'NOT met'})")
-    base_mem = max(runs["uncoupled_a"]["memory"]["max_rss_kib"], runs["uncoupled_b"]["memory"]["max_rss_kib"])
+    runs = {key: trials[key][0] for key in trials}
+    base_mem = max(t["memory"]["max_rss_kib"] for t in trials["uncoupled"])
     for key in ("n1", "n10"):
         mem = runs[key]["memory"]["max_rss_kib"] / base_mem
         print(f"peak memory {key.upper()}: {runs[key]['memory']['max_rss_kib'] / 1024:.0f} MiB vs "
               f"{base_mem / 1024:.0f} MiB, ratio {mem:.3f} (target <= 1.5: {'met' if mem <= 1.5 else 'NOT met'})")
-    k = kernel_timings(out / "n1")
+    k = kernel_timings(out / "n1_0")
     print(f"kernels on {k['n_beads']} beads, {k['n_bins']} bins: exact binning {k['exact_binning_s'] * 1e3:.3f} ms, "
           f"numpy linear-hat {k['numpy_linear_hat_s'] * 1e3:.3f} ms "
           f"(exact is {k['numpy_linear_hat_s'] / k['exact_binning_s']:.1f}x faster), force split "

@@ -15,7 +15,7 @@ class PeakMemory:
     the first hooked stage to the end. Its interval is huge, so it adds no run chunks."""
 
     name = "memory"
-    stages = frozenset({"static", "flow"})
+    stages = frozenset({"static", "flow", "blocked"})
     interval_steps = 10 ** 9
 
     def __init__(self, section_config=None):
@@ -47,11 +47,11 @@ class PeakMemory:
 
 
 class FixesOnly:
-    """Issues the air hook's LIGGGHTS commands (property/atom fields + addforce with the atom
+    """Issues the air hook's LIGGGHTS commands (the compiled CFD-coupling force fix and its
     variable) and nothing else: isolates LIGGGHTS' own per-step cost of the force path."""
 
     name = "fixes_only"
-    stages = frozenset({"static", "flow"})
+    stages = frozenset({"static", "flow", "blocked"})
     interval_steps = 10 ** 9
 
     def commands(self):

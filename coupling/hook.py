@@ -7,21 +7,30 @@ Every ``coupling_interval_steps`` DEM steps :class:`AirCoupling`:
    (coupling/binning.py), summing over MPI ranks when ``engine.comm`` is set, so the same code
    runs with LIGGGHTS domain decomposition along z;
 2. advances the implicit compressible-Darcy air over the elapsed time (coupling/air.py);
-3. writes each bead's air force coefficients into two ``fix property/atom`` vectors,
-   a_up (N) and b (N·s/m) (coupling/forces.py), which ``fix addforce`` turns into
-   F_z = a_up − b·v_z EVERY DEM step with the bead's current velocity;
+3. writes each bead's air force coefficients into the per-atom fields of LIGGGHTS' compiled
+   CFD-coupling force fix (coupling/forces.py): the explicit force ``dragforce`` = (0, 0, a_up)
+   (N) and the drag coefficient ``Ksl`` = b (N·s/m), with the air velocity field ``uf`` left
+   at 0, so LIGGGHTS adds F = a_up e_z − b v EVERY DEM step with the bead's current velocity;
 4. feeds the instruments (coupling/instruments.py).
 
 The air column runs from the top of the section (depth 0, z = z_section_top) down to the top
 of the cone (depth L, z = z_cone_top); its ``bin_width_m`` is adjusted to L / round(L/h) so the
 bins tile it exactly. Beads above the section (the recycling rain) or in the cone feel no air.
 
-LIGGGHTS commands issued (ids prefixed ``air_``)::
+LIGGGHTS commands issued::
 
-    fix air_a all property/atom air_a scalar no no no 0.0
-    fix air_b all property/atom air_b scalar no no no 0.0
-    variable air_fz atom f_air_a-f_air_b*vz
-    fix air_force all addforce 0.0 0.0 v_air_fz
+    fix air_coupling all couple/cfd couple_every 0 mpi
+    fix air_force all couple/cfd/force/implicit
+
+``couple/cfd`` with ``couple_every 0`` never exchanges anything (its only role is to host the
+force fix); ``couple/cfd/force/implicit`` registers the ``fix property/atom`` fields ``Ksl``,
+``uf`` and ``dragforce`` and, in ``post_force``, adds ``Ksl (uf − v) + dragforce`` to every
+bead. Why this fix and not ``fix addforce`` with an atom-style variable ``f_a − f_b·vz``: the
+variable is re-parsed per atom every step, which cost ≈ 25 % of a dense section's step
+(benchmarks/coupling.py); the compiled fix costs ≈ nothing. One physical consequence: the drag
+−b v acts on all three velocity components (the air has no horizontal velocity in 1D, so a
+bead moving sideways is dragged too, as K_i (u − v_i) says for vectors); the vertical bin sums
+are unchanged.
 """
 from __future__ import annotations
 
@@ -42,8 +51,9 @@ from coupling.params import AirParams
 
 __all__ = ["AirCoupling", "column_geometry", "regime_number_of"]
 
-FIX_A = "air_a"
-FIX_B = "air_b"
+# per-atom fields registered by `fix couple/cfd/force/implicit` (names fixed by LIGGGHTS)
+FIELD_EXPLICIT_FORCE = "dragforce"     # (N, 3) explicit force, N
+FIELD_DRAG_COEFFICIENT = "Ksl"         # (N,) drag coefficient, N·s/m
 
 
 def column_geometry(section_config):
@@ -82,7 +92,7 @@ class AirCoupling:
     """
 
     name = "air"
-    stages = frozenset({"static", "flow"})
+    stages = frozenset({"static", "flow", "blocked"})
     track_total_force = True      # sum the per-atom forces at each refresh (verify, tests)
 
     def __init__(self, air_params, section_config, initial_pressure_pa=None, record=True):
@@ -104,6 +114,7 @@ class AirCoupling:
         self.column = None
         self.recorder = None
         self.outlet_open_time_s = math.nan
+        self.outlet_close_time_s = math.nan     # the blocked stage (plug back), if any
         self.last_time_s = None
         self.n_refresh = 0
         self.last_total_force_up_n = 0.0
@@ -116,12 +127,8 @@ class AirCoupling:
 
     # ------------------------------------------------------------------ StepHook
     def commands(self) -> list[str]:
-        return [
-            f"fix {FIX_A} all property/atom {FIX_A} scalar no no no 0.0",
-            f"fix {FIX_B} all property/atom {FIX_B} scalar no no no 0.0",
-            f"variable air_fz atom f_{FIX_A}-f_{FIX_B}*vz",
-            "fix air_force all addforce 0.0 0.0 v_air_fz",
-        ]
+        return ["fix air_coupling all couple/cfd couple_every 0 mpi",
+                "fix air_force all couple/cfd/force/implicit"]
 
     def start(self, engine, time_s, run_dir) -> None:
         p = self.params
@@ -171,6 +178,8 @@ class AirCoupling:
         """Optional hook method: dem tells which stage begins (records the outlet opening)."""
         if stage == "flow":
             self.outlet_open_time_s = float(time_s)
+        elif stage == "blocked":
+            self.outlet_close_time_s = float(time_s)
 
     def after_steps(self, engine, step, time_s) -> None:
         dt = float(time_s) - self.last_time_s
@@ -190,6 +199,16 @@ class AirCoupling:
         if self.record and self.recorder.due(time_s):
             self._sample(time_s)
 
+    def resume(self, engine) -> None:
+        """Re-derive the per-atom force fields after ``read_restart`` (checkpoint resume).
+
+        ``read_restart`` leaves the ``fix property/atom`` fields at zero (LIGGGHTS-NOTES); the
+        air column itself is restored with the hook, so a binning pass and a force split on the
+        restored beads give back exactly the fields the interrupted run was applying.
+        """
+        self._bin(engine)
+        self._apply_forces(engine)
+
     def finish(self, run_dir) -> dict:
         run_dir = Path(run_dir)
         summary = self.summary()
@@ -208,7 +227,11 @@ class AirCoupling:
         if self._slot.shape[0] != n:
             self._slot = np.empty(n, dtype=np.intp)
             self._lower = np.empty(n)
+        # one kernel choice for all ranks: the reduced arrays must have the same length
+        # everywhere (a rank without beads, or with only small ones, would choose differently)
         self._two_bins = bool(max_two_bins(r, self.h_m))
+        if engine.comm is not None:
+            self._two_bins = engine.allreduce_sum(0 if self._two_bins else 1) == 0
         nb = self.n_bins
         if self._two_bins:
             vol, mom, area, flux = bin_particles_and_faces(x, v, r, self.z_top_m, self.h_m, nb,
@@ -241,8 +264,8 @@ class AirCoupling:
         self.gradient_pa_m = col.cell_pressure_gradient()
         a, b = bin_force_coefficients(self.c, self.v, self.gradient_pa_m, col.permeability_m2,
                                       p.viscosity_pa_s, p.c_floor)
-        out_a = engine.extract_fix_peratom(FIX_A)
-        out_b = engine.extract_fix_peratom(FIX_B)
+        out_a = engine.extract_fix_peratom_array(FIELD_EXPLICIT_FORCE, 3)[:, 2]
+        out_b = engine.extract_fix_peratom(FIELD_DRAG_COEFFICIENT)
         # LIGGGHTS z up: F_z = −(A − B v_down) = −A − B v_z → a_up = −A.
         neg_a = -a
         if self._two_bins:
@@ -280,7 +303,8 @@ class AirCoupling:
 
     def fields_scalars(self) -> dict:
         return {
-            "outlet_open_time_s": self.outlet_open_time_s, "p0_pa": self.params.p0_pa,
+            "outlet_open_time_s": self.outlet_open_time_s,
+            "outlet_close_time_s": self.outlet_close_time_s, "p0_pa": self.params.p0_pa,
             "tube_radius_m": self.tube_radius_m, "grain_density_kg_m3": self.grain_density_kg_m3,
             "section_length_m": self.length_m, "outlet_z_m": self.length_m,
             "permeability_scale": self.params.permeability_scale,

@@ -18,10 +18,11 @@ Resuming (LIGGGHTS-NOTES: after ``read_restart`` re-issue newton/communicate/nei
 ``property/global``, pair style, walls with the same IDs, gravity, integrator and timestep):
 the deck's restart header reads the checkpoint, then the deck's physics is issued again —
 with the plug and the two-mesh wall left out if the outlet was already open, the cone-only
-``meshwall`` being re-created *after* the hooks' fixes exactly where the opening put it in
-the uninterrupted run, so fixes run in the same order — then the hooks' own commands. ``read_restart`` does NOT restore the values of the hooks'
+``meshwall`` (and, in the blocked stage, the arch's integrator) being re-created *after* the
+hooks' fixes exactly where the opening/closing put it in the uninterrupted run, so fixes run
+in the same order — then the hooks' own commands (:func:`resume_commands`). ``read_restart`` does NOT restore the values of the hooks'
 ``fix property/atom`` vectors (measured: all zero after it), so each restored hook re-derives
-them (:func:`_restore_hook`). Each
+them (:func:`restore_hook`). Each
 checkpoint in the uninterrupted run is followed by a re-setup (``run 0 pre yes``: atom sort +
 neighbour rebuild), which is what the resumed run starts with; the two trajectories then agree
 bit for bit in serial runs (tests/dem/test_dem_checkpoint.py checks positions exactly).
@@ -29,10 +30,9 @@ bit for bit in serial runs (tests/dem/test_dem_checkpoint.py checks positions ex
 Settling is not checkpointed: it is cached as a packing (dem/run.py), so a run killed while
 settling simply starts again.
 
-This module runs the same protocol as :func:`dem.run.run_section_inprocess` (it reuses its
-deck, samplers, settle loop and measurements) with checkpoints added; its stage loop
-:func:`_run_stage_from` is dem/run.py's ``_run_stage`` with a starting offset, so hook and
-sampler intervals stay aligned across a resume.
+The runner is dem/run.py's :func:`dem.run.run_section_inprocess` itself (its
+``checkpoint_every_s`` and ``resume`` arguments): this module holds the checkpointer, the
+commit record and the command replay of a resume, and the worker/CLI entry points.
 """
 from __future__ import annotations
 
@@ -44,17 +44,16 @@ from pathlib import Path
 
 import numpy as np
 
-from dem.config import SectionConfig, to_toml
-from dem.deck import build_deck
-from dem.hooks import hook_name, hook_stages
-from dem.output import atomic_write_json, atomic_write_text, superficial_velocity_m_s, write_flow_csv
+from dem.config import SectionConfig
+from dem.output import atomic_write_json
 
-__all__ = ["CHECKPOINT_DIR", "COMMIT_FILE", "has_checkpoint", "read_checkpoint",
-           "run_section_checkpointed", "run_checkpointed_inprocess", "config_digest"]
+__all__ = ["CHECKPOINT_DIR", "COMMIT_FILE", "Checkpointer", "has_checkpoint", "read_checkpoint",
+           "resume_commands", "restore_hook", "run_section_checkpointed",
+           "run_checkpointed_inprocess", "config_digest"]
 
 CHECKPOINT_DIR = "checkpoint"
 COMMIT_FILE = "checkpoint.json"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2                  # 2: stage marks (open/close) in one record
 DEFAULT_INTERVAL_S = 0.01           # simulated seconds between checkpoints
 
 
@@ -87,7 +86,7 @@ def has_checkpoint(run_dir) -> bool:
 
 
 # ----------------------------------------------------------------------------- checkpointer
-class _Checkpointer:
+class Checkpointer:
     """A sampler (``interval_steps``, ``sample(engine)``) that writes checkpoints."""
 
     def __init__(self, run_dir: Path, every_steps: int, comm, digest: str):
@@ -133,9 +132,7 @@ class _Checkpointer:
                       "done_steps": step - ctx["stage_start_step"], "nprocs": self.nprocs,
                       "restart": restart,
                       "states": [f"state.{step}.r{r}.pkl" for r in range(self.nprocs)],
-                      "summary": ctx["summary"], "opened": ctx["opened"],
-                      "open_time_s": ctx.get("open_time_s"), "n_open_row": ctx.get("n_open_row"),
-                      "mass_static": ctx.get("mass_static"), "wall": ctx["wall"],
+                      "summary": ctx["summary"], "marks": ctx["marks"], "wall": ctx["wall"],
                       "wall_elapsed_s": time.perf_counter() - ctx["t0"] + ctx["wall_prior_s"],
                       "started_hooks": [i for i, h in enumerate(ctx["hooks"]) if id(h) in ctx["started"]]}
             atomic_write_json(self.dir / COMMIT_FILE, record)
@@ -149,267 +146,55 @@ class _Checkpointer:
         engine.run(0, pre=True)
 
 
-# ----------------------------------------------------------------------------- stage loop
-def _run_stage_from(engine, stage, n_steps, start_done, hooks, samplers, clock, progress_steps,
-                    run_dir, started):
-    """dem/run.py's ``_run_stage`` starting at ``start_done`` steps into the stage."""
-    from dem.run import BLOWUP_SPEED_M_S, BlowUpError
-
-    active = [h for h in hooks if stage in hook_stages(h)]
-    for h in active:
-        if id(h) not in started:
-            started.add(id(h))
-            h.start(engine, engine.time_s, run_dir)
-    if start_done == 0:       # a resumed hook heard this announcement before its checkpoint
-        for h in active:
-            if hasattr(h, "stage_started"):
-                h.stage_started(stage, engine.time_s)
-    events = [(h, max(1, int(h.interval_steps)), True) for h in active]
-    events += [(s, max(1, int(s.interval_steps)), False) for s in samplers]
-    done = int(start_done)
-    t_wall = time.perf_counter()
-    next_report = done + progress_steps
-    while done < n_steps:
-        due = [iv - done % iv for _, iv, _ in events]
-        chunk = min([n_steps - done, next_report - done] + due)
-        engine.run(chunk, pre=False)
-        done += chunk
-        v = engine.velocities()
-        if v.size and float(np.abs(v).max()) > BLOWUP_SPEED_M_S:
-            raise BlowUpError(f"stage {stage}: bead speed {float(np.abs(v).max()):.3g} m/s > "
-                              f"{BLOWUP_SPEED_M_S} m/s at step {engine.step}")
-        for obj, iv, is_hook in events:
-            if done % iv == 0:
-                if is_hook:
-                    obj.after_steps(engine, engine.step, engine.time_s)
-                else:
-                    obj.sample(engine)
-        if done >= next_report:
-            clock.report(stage, done, n_steps, engine.time_s, t_wall, chunk)
-            next_report = done + progress_steps
-    return time.perf_counter() - t_wall
-
-
-def _restore_hook(hook, engine) -> None:
+# ----------------------------------------------------------------------------- resuming
+def restore_hook(hook, engine) -> None:
     """Re-derive a restored hook's per-atom engine state after ``read_restart``.
 
-    A hook may define ``resume(engine)``. coupling's AirCoupling has none yet: its per-atom
-    force coefficients (``fix property/atom`` air_a/air_b) are re-split from its restored air
-    column with its own binning and force methods — idempotent at the checkpoint step, where
-    they were last written from the same positions and the same column.
+    ``read_restart`` leaves ``fix property/atom`` fields at zero, so a hook that keeps per-atom
+    engine state defines ``resume(engine)`` (coupling's AirCoupling re-splits its force fields
+    from its restored air column, idempotent at the checkpoint step). Hooks without per-atom
+    state need nothing.
     """
     resume = getattr(hook, "resume", None)
     if callable(resume):
         resume(engine)
-    elif hasattr(hook, "_bin") and hasattr(hook, "_apply_forces"):
-        hook._bin(engine)
-        hook._apply_forces(engine)
 
 
-def _physics_after_open(deck) -> tuple[list, list]:
-    """(physics without plug and two-mesh wall, opening commands that re-create what remains)."""
-    physics = [c for c in deck.physics
-               if not c.startswith("fix plug ") and not c.startswith("fix meshwall ")]
-    reopen = [c for c in deck.open if not c.startswith("unfix ")]
-    return physics, reopen
+def resume_commands(deck, stage: str, done_steps: int, hook_commands, extra_commands=()) -> list[str]:
+    """Commands after the restart header that rebuild the run's fixes at a checkpoint of
+    ``stage`` (module docstring): physics, extra commands, hooks' commands, then what the
+    stage transitions so far left behind, in the order the uninterrupted run created it."""
+    def is_plug_wall(c):
+        return c.startswith("fix plug ") or c.startswith("fix meshwall ")
+
+    opened = stage in ("flow", "blocked")
+    lines = [c for c in deck.physics if not (opened and is_plug_wall(c))]
+    lines += list(deck.flow_thermo)
+    lines += list(extra_commands)
+    for cmds in hook_commands:
+        lines += list(cmds)
+    if stage == "static" and done_steps > 0:
+        lines += list(deck.static_begin)          # the static stage's wall, mid-stage
+    elif opened and deck.static_steps:
+        # static_begin + static_end leave the tube wall re-created after the hooks' fixes,
+        # where the uninterrupted run has it after the static stage
+        lines += list(deck.static_begin) + list(deck.static_end)
+    if opened:
+        lines += [c for c in deck.open if not c.startswith("unfix ")]
+    if stage == "blocked":
+        # the arch's integrator (its region, groups and zeroed velocities are in the restart)
+        lines += [c for c in deck.close if c.startswith(("unfix integr", "fix integr "))]
+    return lines
 
 
-# ----------------------------------------------------------------------------- runner
-def run_checkpointed_inprocess(cfg: SectionConfig, run_dir, *, cache_dir=None, use_cache: bool = True,
-                               hooks=(), progress=None, comm=None, extra_commands=(),
-                               checkpoint_every_s: float = DEFAULT_INTERVAL_S, resume: bool = False) -> dict:
-    """Run a section like :func:`dem.run.run_section_inprocess`, with checkpoints (module docstring).
+def run_checkpointed_inprocess(cfg: SectionConfig, run_dir, *, checkpoint_every_s: float = DEFAULT_INTERVAL_S,
+                               resume: bool = False, **kwargs) -> dict:
+    """:func:`dem.run.run_section_inprocess` with checkpoints every ``checkpoint_every_s``
+    simulated seconds, resuming ``run_dir``'s last complete checkpoint if ``resume``."""
+    from dem.run import run_section_inprocess
 
-    Parameters
-    ----------
-    checkpoint_every_s : float
-        Simulated time between checkpoints, s (> 0).
-    resume : bool
-        Continue from ``run_dir``'s last complete checkpoint if it exists and belongs to this
-        config (same config and extra commands, same number of ranks); otherwise start afresh.
-    Other parameters as :func:`dem.run.run_section_inprocess`.
-    """
-    from continuum.validate import require_positive
-    from dem.engine import Engine
-    from dem.run import (DECK_VERSION, _Clock, _gather, _OutletSampler, _settle, _Snapshots,
-                         default_cache_dir, settled_measurements)
-
-    require_positive("checkpoint_every_s", checkpoint_every_s)
-    t0 = time.perf_counter()
-    run_dir = Path(run_dir).resolve()
-    run_dir.mkdir(parents=True, exist_ok=True)
-    rank0 = comm is None or comm.Get_rank() == 0
-    nprocs = 1 if comm is None else comm.Get_size()
-    digest = config_digest(cfg, extra_commands)
-    deck = build_deck(cfg, mesh_dir=str(run_dir))
-    hooks = list(hooks)
-    if any("settle" in hook_stages(h) for h in hooks):
-        use_cache = False
-
-    ck = read_checkpoint(run_dir) if resume else None
-    if ck is not None and (ck["digest"] != digest or ck["nprocs"] != nprocs):
-        ck = None                       # another config's checkpoint: start afresh, delete nothing
-    if rank0:
-        atomic_write_text(run_dir / "config.toml", to_toml(cfg.to_mapping()))
-        build_deck(cfg, mesh_dir=".").write(run_dir)
-        atomic_write_json(run_dir / "layout.json", deck.layout.to_dict())
-        if ck is not None and (run_dir / "log.liggghts").exists():
-            # keep the log of the killed segment next to the new one
-            n = len(list(run_dir.glob("log.part*.liggghts"))) + 1
-            os.replace(run_dir / "log.liggghts", run_dir / f"log.part{n}.liggghts")
-    if comm is not None:
-        comm.Barrier()
-
-    every_steps = max(1, int(round(checkpoint_every_s / deck.dt_s)))
-    checkpointer = _Checkpointer(run_dir, every_steps, comm, digest)
-    started: set = set()
-    o, g, mat = cfg.output, cfg.geometry, cfg.material
-    progress_steps = max(1, round(max(0.002, 0.02 * cfg.protocol.flow_s) / deck.dt_s))
-
-    with Engine(run_dir / "log.liggghts", comm=comm) as engine:
-        clock = _Clock(progress, deck.n_beads)
-        if ck is None:
-            cache_dir_ = Path(cache_dir) if cache_dir else default_cache_dir()
-            key = cfg.packing_key({"deck_version": DECK_VERSION, "nprocs": nprocs})
-            cached = cache_dir_ / f"{key}.restart"
-            meta_path = cache_dir_ / f"{key}.json"
-            summary = {"packing_key": key, "dt_s": deck.dt_s, "rayleigh_time_s": cfg.rayleigh_time_s,
-                       "n_beads_requested": deck.n_beads, "layout": deck.layout.to_dict()}
-            from_cache = use_cache and cached.exists() and meta_path.exists()
-            if from_cache:
-                engine.commands(deck.restart_header(str(cached)))
-                engine.commands(deck.physics)
-                engine.commands(extra_commands)
-                engine.run(0, pre=True)
-                summary.update(json.loads(meta_path.read_text()))
-            else:
-                engine.commands(deck.header)
-                engine.commands(deck.physics)
-                engine.commands(extra_commands)
-                engine.commands(deck.fill)
-                clock.n_beads = engine.natoms
-                summary.update(_settle(engine, deck, hooks, clock, run_dir, started))
-                if use_cache:
-                    cache_dir_.mkdir(parents=True, exist_ok=True)
-                    # one name on every rank (LIGGGHTS writes the file collectively), as dem/run.py
-                    pid = os.getpid() if comm is None else comm.bcast(os.getpid(), root=0)
-                    tmp = cache_dir_ / f".{key}.restart.tmp{pid}"
-                    engine.command(f"write_restart {tmp}")
-                    if rank0:
-                        os.replace(tmp, cached)
-                        atomic_write_json(meta_path, {k: summary[k] for k in
-                                                      ("settle_steps", "settled_vrms_m_s", "settle_wall_s",
-                                                       "settled_bulk_vrms_m_s", "settled_z_max_m")
-                                                      if k in summary})
-            summary["from_cache"] = bool(from_cache)
-            clock.n_beads = engine.natoms
-            summary["settled"] = settled_measurements(engine, cfg, deck)
-            ids, (x, r) = _gather(engine, [engine.positions(), engine.radii()])
-            if rank0:
-                tmp = run_dir / f".settled.tmp{os.getpid()}.npz"
-                np.savez(tmp, ids=ids, positions_m=x, radii_m=r, time_s=engine.time_s)
-                os.replace(tmp, run_dir / "settled.npz")
-            for h in hooks:
-                engine.commands(h.commands())
-            sampler = _OutletSampler(engine, max(1, round(o.flow_sample_interval_s / deck.dt_s)),
-                                     mat.density_kg_m3, g.tube_radius_m)
-            snaps = None
-            if o.snapshot_interval_s > 0:
-                snaps = _Snapshots(run_dir, max(1, round(o.snapshot_interval_s / deck.dt_s)), rank0)
-                snaps.sample(engine)
-            stage, done, opened, wall = "static", 0, False, {}
-            open_time = n_open_row = mass_static = None
-        else:
-            rank = 0 if comm is None else comm.Get_rank()
-            ckdir = run_dir / CHECKPOINT_DIR
-            with open(ckdir / ck["states"][rank], "rb") as fh:
-                state = pickle.load(fh)
-            hooks, sampler, snaps = state["hooks"], state["sampler"], state["snaps"]
-            summary = dict(ck["summary"], resumed_from_step=ck["step"])
-            stage, done, opened, wall = ck["stage"], int(ck["done_steps"]), bool(ck["opened"]), dict(ck["wall"])
-            open_time, n_open_row, mass_static = ck["open_time_s"], ck["n_open_row"], ck["mass_static"]
-            started = {id(hooks[i]) for i in ck["started_hooks"]}
-            engine.commands(deck.restart_header(str(ckdir / ck["restart"])))
-            physics, reopen = _physics_after_open(deck) if opened else (list(deck.physics), [])
-            engine.commands(physics)
-            engine.commands(extra_commands)
-            for h in hooks:
-                engine.commands(h.commands())
-            if stage == "static" and done > 0:
-                engine.commands(deck.static_begin)      # the static stage's wall, mid-stage
-            elif opened and deck.static_steps:
-                # static_begin + static_end leave the tube wall re-created after the hooks'
-                # fixes, where the uninterrupted run has it after the static stage
-                engine.commands(deck.static_begin)
-                engine.commands(deck.static_end)
-            engine.commands(reopen)
-            engine.run(0, pre=True)
-            clock.n_beads = engine.natoms
-            for h in hooks:
-                _restore_hook(h, engine)
-
-        samplers = [sampler] + ([snaps] if snaps is not None else []) + [checkpointer]
-        ctx = {"hooks": hooks, "sampler": sampler, "snaps": snaps, "summary": summary,
-               "started": started, "wall": wall, "opened": opened, "stage": stage,
-               "stage_start_step": engine.step - done, "open_time_s": open_time,
-               "n_open_row": n_open_row, "mass_static": mass_static, "t0": t0,
-               "wall_prior_s": 0.0 if ck is None else float(ck.get("wall_elapsed_s", 0.0))}
-        checkpointer.ctx = ctx
-
-        if stage == "static":
-            if deck.static_steps and done < deck.static_steps:
-                if done == 0:
-                    engine.commands(deck.static_begin)
-                engine.run(0, pre=True)
-                wall["static"] = wall.get("static", 0.0) + _run_stage_from(
-                    engine, "static", deck.static_steps, done, hooks, samplers, clock,
-                    progress_steps, run_dir, started)
-            if deck.static_steps:
-                engine.commands(deck.static_end)
-            mass_static = sampler.rows_m[-1] - sampler.rows_m[0]
-            if len(sampler.rows_load) > 1:
-                # as dem/run.py: mesh forces are current only after a run: skip the setup
-                # sample and average the last quarter of the stage
-                loads = sampler.rows_load[1:]
-                load = float(np.mean(loads[len(loads) * 3 // 4:]))
-                st = summary["settled"]
-                st["base_load_n"] = load
-                st["apparent_mass_ratio"] = load / st["bed_weight_n"]
-            engine.commands(deck.open)
-            open_time = engine.time_s
-            n_open_row = len(sampler.rows_t) - 1
-            ctx.update(opened=True, open_time_s=open_time, n_open_row=n_open_row,
-                       mass_static=mass_static, stage="flow", stage_start_step=engine.step)
-            summary["outlet_open_time_s"] = open_time
-            stage, done = "flow", 0
-        if deck.flow_steps and done < deck.flow_steps:
-            engine.run(0, pre=True)
-            wall["flow"] = wall.get("flow", 0.0) + _run_stage_from(
-                engine, "flow", deck.flow_steps, done, hooks, samplers, clock, progress_steps,
-                run_dir, started)
-        for h in hooks:
-            summary[hook_name(h)] = h.finish(run_dir)
-        summary["particle_steps_per_s"] = {
-            k: engine.natoms * (deck.static_steps if k == "static" else deck.flow_steps) / v
-            for k, v in wall.items() if v > 0}
-        summary["checkpoints"] = {"interval_steps": every_steps, "written": checkpointer.n_written}
-
-    t, m_out, f_m, q = sampler.series()
-    flow = {"mass_out_while_plugged_kg": mass_static,
-            "mass_out_total_kg": float(m_out[-1]) if m_out.size else 0.0}
-    if deck.flow_steps and len(t) > n_open_row + 2:
-        sel = slice(n_open_row + (len(t) - n_open_row) // 2, None)
-        tt, mm = t[sel], m_out[sel]
-        slope = float(np.polyfit(tt, mm, 1)[0]) if len(tt) >= 2 else float("nan")
-        flow.update({"mean_mass_flow_kg_s": slope,
-                     "mean_q_m_s": float(superficial_velocity_m_s(slope, mat.density_kg_m3, g.tube_radius_m)),
-                     "averaging_window_s": [float(tt[0]), float(tt[-1])]})
-    summary["outlet"] = flow
-    summary["wall_time_s"] = time.perf_counter() - t0 + ctx["wall_prior_s"]
-    if rank0:
-        write_flow_csv(run_dir / "outlet_flow.csv", t, m_out, f_m, q, sampler.rows_load)
-        atomic_write_json(run_dir / "summary.json", summary)
-    return summary
+    return run_section_inprocess(cfg, run_dir, checkpoint_every_s=checkpoint_every_s,
+                                 resume=resume, **kwargs)
 
 
 # ----------------------------------------------------------------------------- worker entry

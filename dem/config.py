@@ -268,6 +268,8 @@ class Protocol:
     wall_shear_m_s: float = 0.0                 # static stage: tube wall slides up at this speed
                                                 # (mobilises wall friction: Janssen, SPEC §4.9)
     flow_s: float = 0.1                         # simulated time after opening the outlet
+    blocked_s: float = 0.0                      # then the outlet is plugged again for this long
+                                                # (the blockage front experiment; 0: never)
     processors_z: int = 0                       # MPI ranks along z (0: all ranks along z)
     cohesion_during_settle: bool = False        # false: pour/settle at k = 0, switch sjkr on after
 
@@ -282,6 +284,7 @@ class Protocol:
         require_range("protocol.settle_max_s", self.settle_max_s, self.settle_min_s, None, lo_open=True)
         require_range("protocol.static_s", self.static_s, 0.0, None)
         require_range("protocol.flow_s", self.flow_s, 0.0, None)
+        require_range("protocol.blocked_s", self.blocked_s, 0.0, None)
         require_range("protocol.wall_shear_m_s", self.wall_shear_m_s, 0.0, 0.1)
         if not isinstance(self.cohesion_during_settle, bool):
             raise ParameterError("protocol.cohesion_during_settle", self.cohesion_during_settle,
@@ -375,7 +378,7 @@ class SectionConfig:
             "material": material, "geometry": m["geometry"],
             "timestep_s": self.timestep_s,
             "protocol": {k: v for k, v in m["protocol"].items()
-                         if k not in ("static_s", "flow_s", "wall_shear_m_s")},
+                         if k not in ("static_s", "flow_s", "blocked_s", "wall_shear_m_s")},
             "extra": dict(extra or {}),
         }
         blob = json.dumps(relevant, sort_keys=True, default=str).encode()

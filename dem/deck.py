@@ -19,8 +19,12 @@ Stages (SPEC §6):
    ``settle_min_s``; criterion in dem/run.py). With cohesion (and the default
    ``protocol.cohesion_during_settle = false``) fill and settle run at sjkr k = 0 and
    :attr:`Deck.cohesion_on` sets the configured k right after (dem/config.py says why).
-4. **open** — ``unfix`` the plug wall and mesh.
+4. **open** — ``unfix`` the plug wall and mesh (after the box top has come down to the
+   settled column plus ``headroom_m``: :attr:`Deck.tighten`).
 5. **flow** — ``run`` for ``flow_s``.
+6. **close** (optional, ``blocked_s`` > 0) — the beads in the aperture are arrested (an arch
+   at the constriction), then **blocked** — ``run`` for ``blocked_s``: the blockage front
+   runs up the flowing column from that arch.
 
 Feeding: beads that leave the aperture fall through ``drop_gap_m``, cross the periodic z
 boundary and re-enter at the top of the box, where they fall onto the column (whose free
@@ -138,6 +142,11 @@ class Deck:
     bulk_top_m: float = 0.0            # settle criterion: bulk = beads below this height
     settle_ceiling_m: float = 0.0      # … and no bead above this one (nothing still falling)
     settle_top_velocity_m_s: float = 0.0   # … and the top layer's rms speed below this
+    tighten: tuple = ()                # after settling: box top down to the column + headroom
+    flow_thermo: tuple = ()            # after settling: thermo without the settle computes
+    close: tuple = ()                  # the arch that blocks the outlet (the blocked stage)
+    arch_zone: tuple = ()              # (radius, z_lo, z_hi) m of the arch's region
+    blocked_steps: int = 0
 
     def settle_test(self, vrms_bulk_m_s: float, vrms_top_m_s: float, z_max_m: float) -> bool:
         """The settle decision of the file deck's ``if`` (same rounded thresholds)."""
@@ -182,11 +191,14 @@ class Deck:
                  "write_restart settled.restart"]
         if stop_after_settle:
             return "\n".join(lines) + "\n"
+        lines += [*self.tighten, *self.flow_thermo]
         if self.static_steps:
             lines += [*self.static_begin, f"run {self.static_steps}", *self.static_end]
         lines += [*self.open,
                   f"dump snap all custom/vtk {self.flow_chunk_steps} snapshots/flow_*.vtk id type radius x y z vx vy vz",
                   f"run {self.flow_steps}"]
+        if self.blocked_steps:
+            lines += [*self.close, f"run {self.blocked_steps}"]
         return "\n".join(lines) + "\n"
 
     def write(self, directory) -> Path:
@@ -286,6 +298,11 @@ def build_deck(cfg: SectionConfig, mesh_dir: str = ".") -> Deck:
         f"thermo {thermo_steps}",
         "thermo_modify lost error norm no flush yes",
     ]
+    # LIGGGHTS evaluates thermo at the start and end of every `run`; the settle computes
+    # (ke/atom, two reduce/region) then cost ≈ half a step of a 30k-bead bed per `run 1`, which
+    # is what a coupling refreshed every step pays. After settling nothing reads them.
+    flow_thermo = ["thermo_style custom step time atoms c_ke v_vrms v_base_load_n",
+                   "thermo_modify lost error norm no flush yes"]
 
     templates = []
     weights = []
@@ -319,6 +336,30 @@ def build_deck(cfg: SectionConfig, mesh_dir: str = ".") -> Deck:
     # history restarts at that instant — one step of an otherwise continuous wall).
     open_ = ["unfix meshwall", "unfix plug", "variable base_load_n equal -f_cone[3]",
              f"fix meshwall all wall/gran {models} mesh n_meshes 1 meshes cone"]
+    # Closing (protocol.blocked_s): an arch at the constriction. The beads inside the aperture
+    # (from one radius below its plane to two diameters above it) are arrested — zero velocity
+    # and spin, and taken out of the integrator — so they hold the column like a jammed arch
+    # of the same beads would (LIGGGHTS-NOTES: one mesh wall only, and a plug mesh put back
+    # under moving beads would overlap them). Beads already below it fall out as they would.
+    d_max = 2.0 * m.max_radius_m
+    close_ = [f"region arch_zone cylinder z 0.0 0.0 {g.tube_radius_m:.10g} "
+              f"{-0.5 * d_max:.10g} {2.0 * d_max:.10g} units box",
+              "group arch region arch_zone",
+              "group mobile subtract all arch",
+              "velocity arch set 0.0 0.0 0.0 units box",
+              # (LIGGGHTS' `set` has no omega: dem/run.py zeroes the arch's spins through the
+              # engine's omega view, with the same zone, Deck.arch_zone)
+              "unfix integr",
+              "fix integr mobile nve/sphere"]
+    # After settling the box top comes down from the loose fill's top to the column plus
+    # headroom (never below the highest bead): recycled beads then fall onto the column from
+    # headroom_m, not from the fill height, and MPI's equal sub-domains along z share the beads.
+    # (LIGGGHTS' max() is a vector reduction, not max(a, b): an `if` picks the larger.)
+    tighten = [f"variable box_top_column equal {layout.z_section_top_m + g.headroom_m:.10g}",
+               f"variable box_top_beads equal v_z_max+{d_max:.10g}",
+               'if "${box_top_beads} > ${box_top_column}" then '
+               '"variable box_top equal ${box_top_beads}" else "variable box_top equal ${box_top_column}"',
+               f"change_box all z final {layout.z_box_bottom_m:.10g} ${{box_top}} units box"]
     tube = f"fix tube all wall/gran {models} primitive type 2 zcylinder {g.tube_radius_m:.10g} 0.0 0.0"
     static_begin, static_end = [], []
     if p.wall_shear_m_s > 0:
@@ -335,6 +376,8 @@ def build_deck(cfg: SectionConfig, mesh_dir: str = ".") -> Deck:
         settle_max_checks=max(1, int(math.ceil(p.settle_max_s / (chunk * dt)))),
         settle_velocity_m_s=p.settle_velocity_m_s,
         static_steps=int(round(p.static_s / dt)), flow_steps=int(round(p.flow_s / dt)),
+        blocked_steps=int(round(p.blocked_s / dt)), close=tuple(close_), tighten=tuple(tighten),
+        flow_thermo=tuple(flow_thermo), arch_zone=(g.tube_radius_m, -0.5 * d_max, 2.0 * d_max),
         flow_chunk_steps=_steps(o.snapshot_interval_s or p.flow_s or dt, dt),
         dt_s=dt, n_beads=n, layout=layout, _mesh_segments=g.mesh_segments,
         cohesion_on=tuple(cohesion_on), bulk_top_m=bulk_top, settle_ceiling_m=settle_ceiling,

@@ -197,6 +197,11 @@ class Engine:
         """
         return self.lib.extract_fix_peratom_vector(fix_id)
 
+    def extract_fix_peratom_array(self, fix_id: str, ncol: int) -> np.ndarray:
+        """Writable view (nlocal, ncol) of a vector-style ``fix property/atom`` field (e.g. the
+        ``dragforce`` and ``uf`` fields of ``fix couple/cfd/force/implicit``)."""
+        return self.lib.extract_fix_peratom_array(fix_id, ncol)
+
     def compute_peratom(self, compute_id: str, ncol: int) -> np.ndarray:
         """View (nlocal, ncol) of a per-atom array compute (e.g. ``stress/atom``, ncol = 6).
 

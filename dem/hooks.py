@@ -13,11 +13,12 @@ The contract (granpipe team notes, dem ↔ coupling):
   ``summary.json`` under the hook's ``name`` (class name if it has none).
 
 Stages dem exposes, in order: ``"settle"`` (only when the packing is not cached),
-``"static"`` (settled bed, outlet plugged) and ``"flow"`` (after the plug is removed).
+``"static"`` (settled bed, outlet plugged), ``"flow"`` (after the plug is removed) and
+``"blocked"`` (only with ``protocol.blocked_s`` > 0: the plug put back).
 Optional: a hook with a ``stage_started(stage, time_s)`` method is told when each stage it
 is active in begins (after ``start`` for the first one; "flow" begins right after opening).
 A hook may declare ``stages`` (a set of stage names) to be active only there; default:
-``{"static", "flow"}``. Hooks are constructed inside the worker process (see
+``{"static", "flow", "blocked"}``. Hooks are constructed inside the worker process (see
 :mod:`dem.worker`), from dotted paths (:func:`load_object`).
 
 Engine object passed to hooks: :class:`dem.engine.Engine` (``positions()``,
@@ -38,7 +39,7 @@ from typing import Any, Protocol, runtime_checkable
 
 __all__ = ["StepHook", "load_object", "hook_name", "hook_stages", "DEFAULT_STAGES"]
 
-DEFAULT_STAGES = frozenset({"static", "flow"})
+DEFAULT_STAGES = frozenset({"static", "flow", "blocked"})
 
 
 @runtime_checkable
@@ -97,7 +98,7 @@ class StageRecorder:
     by the worker as ``StageRecorder(section_config)``; summary entry ``"StageRecorder"``.
     """
 
-    stages = frozenset({"static", "flow"})
+    stages = frozenset({"static", "flow", "blocked"})
 
     def __init__(self, section_config=None, interval_steps: int = 100):
         self.interval_steps = int(interval_steps)

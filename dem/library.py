@@ -215,6 +215,19 @@ class Library:
             return np.empty(0)
         return np.ctypeslib.as_array(ctypes.cast(ptr, ctypes.POINTER(ctypes.c_double)), shape=(n,))
 
+    def extract_fix_peratom_array(self, fix_id: str, ncol: int, nlocal: int | None = None) -> np.ndarray:
+        """Writable view (nlocal, ncol) of a ``fix property/atom`` per-atom vector-style field
+        (``lammps_extract_fix(h, id, 1, 2, 0, 0)``; LAMMPS stores 2D per-atom arrays
+        contiguously, so the first row pointer spans them all)."""
+        n = int(self.extract_global("nlocal")) if nlocal is None else int(nlocal)
+        ptr = self._lib.lammps_extract_fix(self.handle, fix_id.encode(), 1, 2, 0, 0)
+        if not ptr:
+            raise LibraryError(f"lammps_extract_fix({fix_id!r}, per-atom array) returned NULL")
+        if n == 0:
+            return np.empty((0, ncol))
+        data = ctypes.cast(ptr, ctypes.POINTER(ctypes.POINTER(ctypes.c_double)))[0]
+        return np.ctypeslib.as_array(data, shape=(n, ncol))
+
     def extract_compute_scalar(self, compute_id: str) -> float:
         """Global scalar of a compute (``lammps_extract_compute(h, id, 0, 0)``).
 

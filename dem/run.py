@@ -50,6 +50,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import pickle
 import time
 from pathlib import Path
 
@@ -67,6 +68,7 @@ __all__ = ["run_section_inprocess", "default_cache_dir", "packing_fraction_slab"
 DECK_VERSION = 6            # bump when deck generation changes what a packing looks like
 GRAVITY = 9.81
 BLOWUP_SPEED_M_S = 20.0     # a granular column under gravity never gets near this
+BLOWUP_CHECK_STEPS = 50     # a blow-up does not heal: checking every 50 steps catches it
 
 
 class SettleError(RuntimeError):
@@ -190,34 +192,42 @@ class _Snapshots:
 
 
 def _run_stage(engine, stage, n_steps, hooks, samplers, clock, progress_steps, run_dir, started,
-               announce=True):
-    """Advance n_steps, calling hooks/samplers when their interval elapses (event-driven chunks)."""
+               start_done=0, announce=True):
+    """Advance a stage to ``n_steps`` steps from ``start_done`` (> 0 when resuming a checkpoint),
+    calling hooks/samplers when their interval elapses (event-driven chunks, counted from the
+    stage's start so intervals stay aligned across a resume)."""
     active = [h for h in hooks if stage in hook_stages(h)]
     for h in active:
         if id(h) not in started:
             started.add(id(h))
             h.start(engine, engine.time_s, run_dir)
-    for h in active if announce else ():
-        if hasattr(h, "stage_started"):
-            h.stage_started(stage, engine.time_s)
-    events = [(h, max(1, int(h.interval_steps)), "hook") for h in active]
-    events += [(s, max(1, int(s.interval_steps)), "sampler") for s in samplers]
-    done = 0
+    if announce and start_done == 0:   # a resumed hook heard it before its checkpoint
+        for h in active:
+            if hasattr(h, "stage_started"):
+                h.stage_started(stage, engine.time_s)
+    events = [(h, max(1, int(h.interval_steps)), True) for h in active]
+    events += [(s, max(1, int(s.interval_steps)), False) for s in samplers]
+    done = int(start_done)
     t_wall = time.perf_counter()
-    next_report = progress_steps
+    next_report = done + progress_steps
+    next_blowup_check = done
     while done < n_steps:
         due = [iv - done % iv for _, iv, _ in events]
         chunk = min([n_steps - done, next_report - done] + due)
         engine.run(chunk, pre=False)
         done += chunk
-        v = engine.velocities()
-        if v.size and float(np.abs(v).max()) > BLOWUP_SPEED_M_S:
-            raise BlowUpError(f"stage {stage}: bead speed {float(np.abs(v).max()):.3g} m/s > "
-                              f"{BLOWUP_SPEED_M_S} m/s at step {engine.step} (time step too large "
-                              "or overlapping insertion)")
-        for obj, iv, kind in events:
+        if done >= next_blowup_check or done >= n_steps:
+            # every BLOWUP_CHECK_STEPS, not every chunk: with a hook refreshed every step the
+            # scan of all velocities would cost ≈ 1 % of a dense section's step
+            next_blowup_check = done + BLOWUP_CHECK_STEPS
+            v = engine.velocities()
+            if v.size and float(np.abs(v).max()) > BLOWUP_SPEED_M_S:
+                raise BlowUpError(f"stage {stage}: bead speed {float(np.abs(v).max()):.3g} m/s > "
+                                  f"{BLOWUP_SPEED_M_S} m/s at step {engine.step} (time step too "
+                                  "large or overlapping insertion)")
+        for obj, iv, is_hook in events:
             if done % iv == 0:
-                if kind == "hook":
+                if is_hook:
                     obj.after_steps(engine, engine.step, engine.time_s)
                 else:
                     obj.sample(engine)
@@ -283,8 +293,13 @@ def settled_measurements(engine, cfg: SectionConfig, deck: Deck) -> dict:
 
 
 def run_section_inprocess(cfg: SectionConfig, run_dir, *, cache_dir=None, use_cache: bool = True,
-                          hooks=(), progress=None, comm=None, extra_commands=()) -> dict:
+                          hooks=(), progress=None, comm=None, extra_commands=(),
+                          checkpoint_every_s: float | None = None, resume: bool = False) -> dict:
     """Run a section in this process and write its run directory; return the summary dict.
+
+    Stages: settle (unless the packing is cached) → static (plugged) → open → flow → and, with
+    ``protocol.blocked_s`` > 0, close → blocked (an arch arrests the beads in the aperture:
+    a blockage at the constriction, whose front then runs up the column).
 
     Parameters
     ----------
@@ -300,9 +315,20 @@ def run_section_inprocess(cfg: SectionConfig, run_dir, *, cache_dir=None, use_ca
     comm : mpi4py communicator or None
     extra_commands : sequence of str
         Issued right after the deck's physics commands (tests, experiments).
+    checkpoint_every_s : float or None
+        Write a checkpoint every this much simulated time of the static, flow and blocked
+        stages (:mod:`dem.checkpoint`); None: none.
+    resume : bool
+        Continue from ``run_dir``'s last complete checkpoint if it exists and belongs to this
+        config (same config and extra commands, same number of ranks); otherwise start afresh.
     """
+    from continuum.validate import require_positive
+    from dem.checkpoint import (CHECKPOINT_DIR, Checkpointer, config_digest, read_checkpoint,
+                                restore_hook, resume_commands)
     from dem.engine import Engine
 
+    if checkpoint_every_s is not None:
+        require_positive("checkpoint_every_s", checkpoint_every_s)
     t0 = time.perf_counter()
     run_dir = Path(run_dir).resolve()
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -312,112 +338,183 @@ def run_section_inprocess(cfg: SectionConfig, run_dir, *, cache_dir=None, use_ca
     hooks = list(hooks)
     if any("settle" in hook_stages(h) for h in hooks):
         use_cache = False
+    digest = config_digest(cfg, extra_commands)
+    ck = read_checkpoint(run_dir) if resume else None
+    if ck is not None and (ck["digest"] != digest or ck["nprocs"] != nprocs):
+        ck = None                       # another config's checkpoint: start afresh, delete nothing
     if rank0:
         atomic_write_text(run_dir / "config.toml", to_toml(cfg.to_mapping()))
         build_deck(cfg, mesh_dir=".").write(run_dir)
         atomic_write_json(run_dir / "layout.json", deck.layout.to_dict())
+        if ck is not None and (run_dir / "log.liggghts").exists():
+            # keep the log of the killed segment next to the new one
+            n = len(list(run_dir.glob("log.part*.liggghts"))) + 1
+            os.replace(run_dir / "log.liggghts", run_dir / f"log.part{n}.liggghts")
     if comm is not None:
         comm.Barrier()
 
-    cache_dir = Path(cache_dir) if cache_dir else default_cache_dir()
-    key = cfg.packing_key({"deck_version": DECK_VERSION, "nprocs": nprocs})
-    cached = cache_dir / f"{key}.restart"
-    meta_path = cache_dir / f"{key}.json"
-    summary: dict = {"packing_key": key, "dt_s": deck.dt_s, "rayleigh_time_s": cfg.rayleigh_time_s,
-                     "n_beads_requested": deck.n_beads, "layout": deck.layout.to_dict()}
+    checkpointer = None
+    if checkpoint_every_s is not None:
+        checkpointer = Checkpointer(run_dir, max(1, int(round(checkpoint_every_s / deck.dt_s))),
+                                    comm, digest)
     started: set = set()
+    o, g, mat = cfg.output, cfg.geometry, cfg.material
+    progress_steps = max(1, round(max(0.002, 0.02 * cfg.protocol.flow_s) / deck.dt_s))
+
     with Engine(run_dir / "log.liggghts", comm=comm) as engine:
         clock = _Clock(progress, deck.n_beads)
-        from_cache = use_cache and cached.exists() and meta_path.exists()
-        if from_cache:
-            engine.commands(deck.restart_header(str(cached)))
-            engine.commands(deck.physics)
-            engine.commands(extra_commands)
-            engine.run(0, pre=True)   # set up, so variables/computes are current
-            summary.update(json.loads(meta_path.read_text()))
-        else:
-            engine.commands(deck.header)
-            engine.commands(deck.physics)
-            engine.commands(extra_commands)
-            engine.commands(deck.fill)
+        if ck is None:
+            cache_dir_ = Path(cache_dir) if cache_dir else default_cache_dir()
+            key = cfg.packing_key({"deck_version": DECK_VERSION, "nprocs": nprocs})
+            cached = cache_dir_ / f"{key}.restart"
+            meta_path = cache_dir_ / f"{key}.json"
+            summary = {"packing_key": key, "dt_s": deck.dt_s, "rayleigh_time_s": cfg.rayleigh_time_s,
+                       "n_beads_requested": deck.n_beads, "layout": deck.layout.to_dict()}
+            from_cache = use_cache and cached.exists() and meta_path.exists()
+            if from_cache:
+                engine.commands(deck.restart_header(str(cached)))
+                engine.commands(deck.physics)
+                engine.commands(extra_commands)
+                engine.run(0, pre=True)   # set up, so variables/computes are current
+                summary.update(json.loads(meta_path.read_text()))
+            else:
+                engine.commands(deck.header)
+                engine.commands(deck.physics)
+                engine.commands(extra_commands)
+                engine.commands(deck.fill)
+                clock.n_beads = engine.natoms
+                summary.update(_settle(engine, deck, hooks, clock, run_dir, started))
+                if use_cache:
+                    cache_dir_.mkdir(parents=True, exist_ok=True)
+                    # one name on every rank (LIGGGHTS writes the file collectively)
+                    pid = os.getpid() if comm is None else comm.bcast(os.getpid(), root=0)
+                    tmp = cache_dir_ / f".{key}.restart.tmp{pid}"
+                    engine.command(f"write_restart {tmp}")
+                    if rank0:
+                        os.replace(tmp, cached)
+                        atomic_write_json(meta_path, {k: summary[k] for k in
+                                                      ("settle_steps", "settled_vrms_m_s", "settle_wall_s",
+                                                       "settled_bulk_vrms_m_s", "settled_top_vrms_m_s",
+                                                       "settled_z_max_m") if k in summary})
+            summary["from_cache"] = bool(from_cache)
             clock.n_beads = engine.natoms
-            summary.update(_settle(engine, deck, hooks, clock, run_dir, started))
-            if use_cache:
-                cache_dir.mkdir(parents=True, exist_ok=True)
-                # one name on every rank (LIGGGHTS writes the file collectively)
-                pid = os.getpid() if comm is None else comm.bcast(os.getpid(), root=0)
-                tmp = cache_dir / f".{key}.restart.tmp{pid}"
-                engine.command(f"write_restart {tmp}")
-                if rank0:
-                    os.replace(tmp, cached)
-                    atomic_write_json(meta_path, {k: summary[k] for k in
-                                                  ("settle_steps", "settled_vrms_m_s", "settle_wall_s",
-                                                   "settled_bulk_vrms_m_s", "settled_top_vrms_m_s",
-                                                   "settled_z_max_m")})
-        summary["from_cache"] = bool(from_cache)
-        clock.n_beads = engine.natoms
-        summary["settled"] = settled_measurements(engine, cfg, deck)
-        ids, (x, r) = _gather(engine, [engine.positions(), engine.radii()])
-        if rank0:
-            tmp = run_dir / f".settled.tmp{os.getpid()}.npz"
-            np.savez(tmp, ids=ids, positions_m=x, radii_m=r, time_s=engine.time_s)
-            os.replace(tmp, run_dir / "settled.npz")
+            summary["settled"] = settled_measurements(engine, cfg, deck)
+            ids, (x, r) = _gather(engine, [engine.positions(), engine.radii()])
+            if rank0:
+                tmp = run_dir / f".settled.tmp{os.getpid()}.npz"
+                np.savez(tmp, ids=ids, positions_m=x, radii_m=r, time_s=engine.time_s)
+                os.replace(tmp, run_dir / "settled.npz")
+            engine.commands(deck.tighten)
+            engine.commands(deck.flow_thermo)
+            if comm is not None:
+                engine.run(0, pre=True)          # re-decompose the tightened box
+                summary["beads_per_rank"] = [int(n) for n in comm.allgather(engine.nlocal)]
+            # hooks' commands, once, before the first stage they are active in
+            for h in hooks:
+                engine.commands(h.commands())
+            sampler = _OutletSampler(engine, max(1, round(o.flow_sample_interval_s / deck.dt_s)),
+                                     mat.density_kg_m3, g.tube_radius_m)
+            snaps = None
+            if o.snapshot_interval_s > 0:
+                snaps = _Snapshots(run_dir, max(1, round(o.snapshot_interval_s / deck.dt_s)), rank0)
+                snaps.sample(engine)
+            stage, done, wall, marks = "static", 0, {}, {}
+        else:
+            rank = 0 if comm is None else comm.Get_rank()
+            ckdir = run_dir / CHECKPOINT_DIR
+            with open(ckdir / ck["states"][rank], "rb") as fh:
+                state = pickle.load(fh)
+            hooks, sampler, snaps = state["hooks"], state["sampler"], state["snaps"]
+            summary = dict(ck["summary"], resumed_from_step=ck["step"])
+            stage, done, wall, marks = ck["stage"], int(ck["done_steps"]), dict(ck["wall"]), dict(ck["marks"])
+            started = {id(hooks[i]) for i in ck["started_hooks"]}
+            engine.commands(deck.restart_header(str(ckdir / ck["restart"])))
+            engine.commands(resume_commands(deck, stage, done, [h.commands() for h in hooks],
+                                            extra_commands))
+            engine.run(0, pre=True)
+            clock.n_beads = engine.natoms
+            for h in hooks:
+                restore_hook(h, engine)
 
-        # hooks' commands, once, before the first stage they are active in
-        for h in hooks:
-            engine.commands(h.commands())
-        o, g, mat = cfg.output, cfg.geometry, cfg.material
-        sampler = _OutletSampler(engine, max(1, round(o.flow_sample_interval_s / deck.dt_s)),
-                                 mat.density_kg_m3, g.tube_radius_m)
-        samplers = [sampler]
-        snaps = None
-        if o.snapshot_interval_s > 0:
-            snaps = _Snapshots(run_dir, max(1, round(o.snapshot_interval_s / deck.dt_s)), rank0)
-            snaps.sample(engine)
-            samplers.append(snaps)
-        progress_steps = max(1, round(max(0.002, 0.02 * cfg.protocol.flow_s) / deck.dt_s))
-        wall = {}
-        if deck.static_steps:
-            engine.commands(deck.static_begin)
-            engine.run(0, pre=True)
-            wall["static"] = _run_stage(engine, "static", deck.static_steps, hooks, samplers, clock,
-                                        progress_steps, run_dir, started)
-            engine.commands(deck.static_end)
-        mass_static = sampler.rows_m[-1] - sampler.rows_m[0]
-        if len(sampler.rows_load) > 1:
-            # the mesh forces are current only after a run: skip the first (setup) sample and
-            # average the last quarter of the stage (the load relaxes when the wall slides)
-            loads = sampler.rows_load[1:]
-            load = float(np.mean(loads[len(loads) * 3 // 4:]))
-            st = summary["settled"]
-            st["base_load_n"] = load
-            st["apparent_mass_ratio"] = load / st["bed_weight_n"]
-        engine.commands(deck.open)
-        open_time = engine.time_s
-        summary["outlet_open_time_s"] = open_time
-        n_open_row = len(sampler.rows_t) - 1
-        if deck.flow_steps:
-            engine.run(0, pre=True)
-            wall["flow"] = _run_stage(engine, "flow", deck.flow_steps, hooks, samplers, clock,
-                                      progress_steps, run_dir, started)
+        samplers = [sampler] + ([snaps] if snaps is not None else [])
+        ctx = {"hooks": hooks, "sampler": sampler, "snaps": snaps, "summary": summary,
+               "started": started, "wall": wall, "marks": marks, "stage": stage,
+               "stage_start_step": engine.step - done, "t0": t0,
+               "wall_prior_s": 0.0 if ck is None else float(ck.get("wall_elapsed_s", 0.0))}
+        if checkpointer is not None:
+            checkpointer.ctx = ctx
+            samplers.append(checkpointer)
+
+        def run_stage(name, n_steps, start_done):
+            if n_steps and start_done < n_steps:
+                engine.run(0, pre=True)
+                wall[name] = wall.get(name, 0.0) + _run_stage(
+                    engine, name, n_steps, hooks, samplers, clock, progress_steps, run_dir,
+                    started, start_done=start_done)
+
+        def enter(name):
+            ctx.update(stage=name, stage_start_step=engine.step)
+            return name, 0
+
+        if stage == "static":
+            if deck.static_steps and done == 0:
+                engine.commands(deck.static_begin)
+            run_stage("static", deck.static_steps, done)
+            if deck.static_steps:
+                engine.commands(deck.static_end)
+            marks["mass_static"] = sampler.rows_m[-1] - sampler.rows_m[0]
+            if len(sampler.rows_load) > 1:
+                # the mesh forces are current only after a run: skip the first (setup) sample and
+                # average the last quarter of the stage (the load relaxes when the wall slides)
+                loads = sampler.rows_load[1:]
+                load = float(np.mean(loads[len(loads) * 3 // 4:]))
+                st = summary["settled"]
+                st["base_load_n"] = load
+                st["apparent_mass_ratio"] = load / st["bed_weight_n"]
+            engine.commands(deck.open)
+            marks.update(open_time_s=engine.time_s, n_open_row=len(sampler.rows_t) - 1)
+            summary["outlet_open_time_s"] = engine.time_s
+            stage, done = enter("flow")
+        if stage == "flow":
+            run_stage("flow", deck.flow_steps, done)
+            if deck.blocked_steps:
+                engine.commands(deck.close)
+                radius, z_lo, z_hi = deck.arch_zone
+                x = engine.positions()
+                in_arch = ((x[:, 0] ** 2 + x[:, 1] ** 2 <= radius ** 2)
+                           & (x[:, 2] >= z_lo) & (x[:, 2] <= z_hi))
+                engine.omegas()[in_arch] = 0.0           # arrested: no spin either
+                summary["arch_beads"] = int(engine.allreduce_sum(int(np.count_nonzero(in_arch))))
+                marks.update(close_time_s=engine.time_s, n_close_row=len(sampler.rows_t) - 1)
+                summary["outlet_close_time_s"] = engine.time_s
+                stage, done = enter("blocked")
+        if stage == "blocked":
+            run_stage("blocked", deck.blocked_steps, done)
         for h in hooks:
             summary[hook_name(h)] = h.finish(run_dir)
-        summary["particle_steps_per_s"] = {k: engine.natoms * (deck.static_steps if k == "static" else deck.flow_steps) / v
+        stage_steps = {"static": deck.static_steps, "flow": deck.flow_steps,
+                       "blocked": deck.blocked_steps}
+        summary["particle_steps_per_s"] = {k: engine.natoms * stage_steps[k] / v
                                            for k, v in wall.items() if v > 0}
+        if checkpointer is not None:
+            summary["checkpoints"] = {"interval_steps": checkpointer.interval_steps,
+                                      "written": checkpointer.n_written}
 
     t, m_out, f_m, q = sampler.series()
-    flow = {"mass_out_while_plugged_kg": mass_static,
+    flow = {"mass_out_while_plugged_kg": marks.get("mass_static"),
             "mass_out_total_kg": float(m_out[-1]) if m_out.size else 0.0}
-    if deck.flow_steps and len(t) > n_open_row + 2:
+    n_open = marks.get("n_open_row")
+    n_end = marks.get("n_close_row", len(t) - 1)
+    if deck.flow_steps and n_open is not None and n_end > n_open + 2:
         # steady-state estimate: slope of M_out over the second half of the flow stage
-        sel = slice(n_open_row + (len(t) - n_open_row) // 2, None)
+        sel = slice(n_open + (n_end - n_open) // 2, n_end + 1)
         tt, mm = t[sel], m_out[sel]
         slope = float(np.polyfit(tt, mm, 1)[0]) if len(tt) >= 2 else float("nan")
         flow.update({"mean_mass_flow_kg_s": slope,
                      "mean_q_m_s": float(superficial_velocity_m_s(slope, mat.density_kg_m3, g.tube_radius_m)),
                      "averaging_window_s": [float(tt[0]), float(tt[-1])]})
     summary["outlet"] = flow
-    summary["wall_time_s"] = time.perf_counter() - t0
+    summary["wall_time_s"] = time.perf_counter() - t0 + ctx["wall_prior_s"]
     if rank0:
         write_flow_csv(run_dir / "outlet_flow.csv", t, m_out, f_m, q, sampler.rows_load)
         atomic_write_json(run_dir / "summary.json", summary)

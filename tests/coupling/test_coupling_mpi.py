@@ -25,13 +25,14 @@ SCRIPT = textwrap.dedent('''
     class Engine:
         def __init__(self, x, v, r, ids, comm):
             self.x, self.v, self.r, self.i, self.comm = x, v, r, ids, comm
-            self.fields = {"air_a": np.zeros(len(r)), "air_b": np.zeros(len(r))}
+            self.fields = {"dragforce": np.zeros((len(r), 3)), "Ksl": np.zeros(len(r))}
             self.dt_s = 1.28e-6
         def positions(self): return self.x
         def velocities(self): return self.v
         def radii(self): return self.r
         def ids(self): return self.i
         def extract_fix_peratom(self, name): return self.fields[name]
+        def extract_fix_peratom_array(self, name, ncol): return self.fields[name]
         def allreduce_sum(self, value):
             if self.comm is None: return value
             if np.isscalar(value): return self.comm.allreduce(value, op=MPI.SUM)
@@ -57,16 +58,20 @@ SCRIPT = textwrap.dedent('''
     comm = MPI.COMM_WORLD
     rank, size = comm.Get_rank(), comm.Get_size()
     lower_half = x[:, 2] < 0.5 * (z_top + z_bot)          # decomposition along z
-    mine = lower_half if rank == 0 else ~lower_half
-    par = drive(Engine(x[mine].copy(), v[mine].copy(), r[mine].copy(), ids[mine], comm))
-    if rank == 0:
-        ser = drive(Engine(x.copy(), v.copy(), r.copy(), ids, None))
-        out = {"size": size,
-               "p_max_diff": float(np.max(np.abs(par.column.pressure_pa - ser.column.pressure_pa))),
-               "p_dev": float(np.max(np.abs(ser.column.pressure_pa - 1e5))),
-               "c_max_diff": float(np.max(np.abs(par.c - ser.c))),
-               "force_par": par.last_total_force_up_n, "force_ser": ser.last_total_force_up_n}
-        print("RESULT " + json.dumps(out))
+    # case "large": one bead wider than a bin in the lower half only, so each rank on its own
+    # would choose a different binning kernel (two-bin vs general)
+    r_large = r.copy(); r_large[np.flatnonzero(lower_half)[0]] = 0.6 * params.bin_width_m
+    for case, radii in (("uniform", r), ("large", r_large)):
+        mine = lower_half if rank == 0 else ~lower_half
+        par = drive(Engine(x[mine].copy(), v[mine].copy(), radii[mine].copy(), ids[mine], comm))
+        if rank == 0:
+            ser = drive(Engine(x.copy(), v.copy(), radii.copy(), ids, None))
+            out = {"case": case, "size": size, "two_bins": par._two_bins,
+                   "p_max_diff": float(np.max(np.abs(par.column.pressure_pa - ser.column.pressure_pa))),
+                   "p_dev": float(np.max(np.abs(ser.column.pressure_pa - 1e5))),
+                   "c_max_diff": float(np.max(np.abs(par.c - ser.c))),
+                   "force_par": par.last_total_force_up_n, "force_ser": ser.last_total_force_up_n}
+            print("RESULT " + json.dumps(out))
 ''')
 
 
@@ -78,12 +83,13 @@ def test_two_ranks_agree_with_one(tmp_path):
                            sys.executable, str(script)], capture_output=True, text=True,
                           timeout=240)
     assert proc.returncode == 0, proc.stderr[-3000:]
-    found = re.search(r"RESULT (\{.*?\})", proc.stdout)
-    assert found, proc.stdout[-2000:]
-    res = json.loads(found.group(1))
-    assert res["size"] == 2
-    assert res["p_dev"] > 1e-3                          # the air did respond to the grains
-    assert res["p_max_diff"] <= 1e-9 * 1e5
-    assert res["c_max_diff"] <= 1e-13
-    # net force ≈ 0 here (both ends at p0); agreement to round-off of the bead forces (~1e-8 N)
-    assert abs(res["force_par"] - res["force_ser"]) < 1e-16
+    results = [json.loads(m) for m in re.findall(r"RESULT (\{.*?\})", proc.stdout)]
+    assert [r["case"] for r in results] == ["uniform", "large"], proc.stdout[-2000:]
+    assert [r["two_bins"] for r in results] == [True, False]   # one choice on every rank
+    for res in results:
+        assert res["size"] == 2
+        assert res["p_dev"] > 1e-3                          # the air did respond to the grains
+        assert res["p_max_diff"] <= 1e-9 * 1e5
+        assert res["c_max_diff"] <= 1e-13
+        # net force ≈ 0 here (both ends at p0); agreement to round-off of the bead forces (~1e-8 N)
+        assert abs(res["force_par"] - res["force_ser"]) < 1e-16

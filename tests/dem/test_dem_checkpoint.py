@@ -1,4 +1,5 @@
-"""A coupled run killed mid-way (SIGKILL) resumes from its checkpoint to the same final state.
+"""A coupled run killed mid-way (SIGKILL) — in the flow stage, or in the blocked stage after the
+arch closed the outlet — resumes from its checkpoint to the same final state.
 
 LIGGGHTS-NOTES: resuming from write_restart/read_restart is bit-identical in serial runs, so
 the comparison is exact (positions of the last snapshot, every recorded air field, the outlet
@@ -32,6 +33,7 @@ settle_min_s = 0.005
 settle_velocity_m_s = 0.02
 static_s = 0.002
 flow_s = 0.03
+blocked_s = 0.015
 [output]
 snapshot_interval_s = 0.01
 [air]
@@ -48,7 +50,8 @@ def _run(cfg, out, cache, resume=False, **popen):
 
 @pytest.mark.engine
 @pytest.mark.slow
-def test_killed_coupled_run_resumes_bit_identically(tmp_path):
+@pytest.mark.parametrize("kill_stage", ["flow", "blocked"])
+def test_killed_coupled_run_resumes_bit_identically(tmp_path, kill_stage):
     cfg = tmp_path / "tiny.toml"
     cfg.write_text(TINY)
     cache = tmp_path / "cache"
@@ -63,7 +66,7 @@ def test_killed_coupled_run_resumes_bit_identically(tmp_path):
     while time.monotonic() < deadline and proc.poll() is None:
         try:
             rec = json.loads(commit.read_text())
-            if rec["stage"] == "flow" and rec["done_steps"] > 0:
+            if rec["stage"] == kill_stage and rec["done_steps"] > 0:
                 break
         except (OSError, ValueError):
             pass
@@ -73,7 +76,7 @@ def test_killed_coupled_run_resumes_bit_identically(tmp_path):
     proc.wait()
     assert not (b / "summary.json").exists()
     ck = read_checkpoint(b)                         # the last commit is complete and consistent
-    assert ck is not None and ck["stage"] == "flow" and ck["step"] >= rec["step"]
+    assert ck is not None and ck["stage"] == kill_stage and ck["step"] >= rec["step"]
     assert sorted(p.name for p in (b / "checkpoint").iterdir() if not p.name.startswith(".")) == \
         sorted([COMMIT_FILE, ck["restart"], *ck["states"]])
 

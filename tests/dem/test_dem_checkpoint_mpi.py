@@ -50,11 +50,18 @@ def test_np2_matches_np1_from_the_same_bed(tmp_path):
     assert s2["from_cache"] and s2["packing_key"] == k2
     log = (tmp_path / "np2" / "log.liggghts").read_text()
     assert "1 by 1 by 2 MPI processor grid" in log          # decomposed along z
+    # … and both ranks own beads (the box top came down to the column after settling; with
+    # the loose fill's box the upper rank was empty and the run serial in all but name)
+    per_rank = s2["beads_per_rank"]
+    assert len(per_rank) == 2 and sum(per_rank) == s1["settled"]["n_beads"]
+    assert min(per_rank) > 0.25 * s1["settled"]["n_beads"]
 
     st1, st2 = s1["settled"], s2["settled"]
     assert st1["n_beads"] == st2["n_beads"]
     assert st2["packing_fraction"] == pytest.approx(st1["packing_fraction"], rel=1e-12)
-    assert st2["apparent_mass_ratio"] == pytest.approx(st1["apparent_mass_ratio"], rel=1e-6)
+    # the static stage already runs decomposed: forces summed in another order, amplified by
+    # the contact network; the base load (mean of the stage's last quarter) agrees statistically
+    assert st2["apparent_mass_ratio"] == pytest.approx(st1["apparent_mass_ratio"], rel=0.02)
 
     f1, f2 = np.load(tmp_path / "np1" / "fields.npz"), np.load(tmp_path / "np2" / "fields.npz")
     assert np.array_equal(f1["time_s"], f2["time_s"])
