@@ -2,6 +2,7 @@
 
     python3 examples/dem_measure.py janssen  [--out runs/janssen]
     python3 examples/dem_measure.py apertures [--out runs/apertures]
+    python3 examples/dem_measure.py stiffness [--out runs/stiffness] [--youngs 1e7 5e7]
 
 ``janssen``: flat-bottomed columns of several heights in the tube (R = 1.5 mm by default),
 each settled, then the tube wall slid upward at 1 mm/s for 10 ms (mobilised wall friction);
@@ -14,6 +15,12 @@ F_m = C ρ_b √g (D − k d)^{5/2} (C, k fitted). Writes a PNG and a CSV next t
 E = 1e6 Pa by default here to keep it to minutes (``--youngs`` to change; flow rates are
 insensitive to E at these stresses — compare with the default 1e7 point printed by
 ``granpipe dem run examples/dem_section.toml``).
+
+``stiffness``: the default 20 mm section without air, settled to rest (the verify beds'
+criterion), plugged, then opened; the decompaction front is tracked by per-bead displacement
+(coupling/verify.py's FrontTracker and arrival fit, the c_skeleton of verify's check 5) at each
+Young's modulus — how much the softened stiffness sets the front speed a user measures
+(issue 4; SPEC §7 quotes ≈ 5.4 m/s at 1e7 and ≈ 9.8 m/s at 5e7).
 """
 from __future__ import annotations
 
@@ -124,6 +131,36 @@ def apertures(args):
     return 0
 
 
+def stiffness(args):
+    from coupling.verify import VERIFY_SETTLE_VELOCITY_M_S, _run, front_speed_from_displacements
+
+    rows = []
+    for e in args.youngs:
+        section = {"material": {"youngs_modulus_pa": e, "wall_youngs_modulus_pa": e},
+                   "geometry": {"section_length_m": args.section_mm * 1e-3},
+                   "protocol": {"settle_velocity_m_s": VERIFY_SETTLE_VELOCITY_M_S,
+                                "static_s": 2e-4, "flow_s": args.flow_s},
+                   "output": {"snapshot_interval_s": 0.0}}
+        s = _run(section, Path(args.out) / f"E{e:.0e}", None, {"track_front": True},
+                 f"E = {e:.0e} Pa, no air", cache_dir=args.cache)
+        tr = s["front"]
+        speed, info = front_speed_from_displacements(tr["time_s"], tr["mean_displacement_m"],
+                                                     tr["depth_m"], s["outlet_open_time_s"])
+        rows.append({"youngs_modulus_pa": e, "front_speed_m_s": speed, "n_beads": s["settled"]["n_beads"],
+                     "dt_s": s["dt_s"], "threshold_m": info["threshold_m"]})
+        print(f"E = {e:.0e} Pa: decompaction front {speed:.2f} m/s without air "
+              f"({s['settled']['n_beads']} beads, dt = {s['dt_s']:.3g} s)", flush=True)
+    if len(rows) >= 2 and all(math.isfinite(r["front_speed_m_s"]) for r in rows[:2]):
+        a, b = rows[0], rows[1]
+        ratio = b["front_speed_m_s"] / a["front_speed_m_s"]
+        print(f"speed ratio {ratio:.3f} for a stiffness ratio {b['youngs_modulus_pa'] / a['youngs_modulus_pa']:.3g} "
+              f"(Hertz contacts: wave speed ∝ E^(1/3) at fixed load → "
+              f"{(b['youngs_modulus_pa'] / a['youngs_modulus_pa']) ** (1 / 3):.3f}; "
+              f"linear springs ∝ E^(1/2) → {(b['youngs_modulus_pa'] / a['youngs_modulus_pa']) ** 0.5:.3f})")
+    (Path(args.out) / "stiffness.json").write_text(json.dumps(rows, indent=2))
+    return 0
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = ap.add_subparsers(dest="what", required=True)
@@ -142,6 +179,13 @@ def main(argv=None):
     a.add_argument("--youngs", type=float, default=1e6)
     a.add_argument("--cache", default=None)
     a.set_defaults(func=apertures)
+    st = sub.add_parser("stiffness")
+    st.add_argument("--out", default="runs/stiffness")
+    st.add_argument("--youngs", type=float, nargs="+", default=[1e7, 5e7])
+    st.add_argument("--section-mm", type=float, default=20.0)
+    st.add_argument("--flow-s", type=float, default=6e-3)
+    st.add_argument("--cache", default=None)
+    st.set_defaults(func=stiffness)
     args = ap.parse_args(argv)
     Path(args.out).mkdir(parents=True, exist_ok=True)
     return args.func(args)

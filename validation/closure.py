@@ -12,9 +12,17 @@ Method
 1. c_max is the static packing of the same run: the median particle fraction of the bed bins
    before the outlet opens (or, if the record starts open, of the bins the front detector says
    are not flowing); the bin-to-bin spread is reported beside it. With
-   ``reference="per_bin"`` each bin's deficit is taken from its own static median instead
-   (removes a frozen packing structure from the deficits; the reported c_max stays the
-   median).
+   ``reference="per_bin"`` (the default) each bin's deficit is taken from its own static
+   median instead, and the reported c_max stays the median. Why per bin: a DEM section's
+   static packing varies along z by ±0.01 (looser near the cone and the free surface), more
+   than the deficits a flow opens (≈ 0.003 in the demo), so one global c_max would put the
+   frozen structure into X. But each bin's median carries its own sampling error, which
+   per-bin deficits inherit (attenuating J) where one global median would average it away.
+   ``reference="auto"`` (the default) therefore takes per-bin references only when the
+   structure is resolved — bin-to-bin std of the static medians > 3 × their sampling error,
+   estimated from the two halves of the static record (:func:`static_structure_resolved`) —
+   and the global c_max otherwise (the paper's single c_max; a uniform packing under
+   noise). The choice made is reported (``reference``).
 2. Time derivatives and time smoothing use a Savitzky–Golay filter (quadratic, ``window``
    samples, default 11): a local least-squares quadratic, so the derivative of a sampled field
    is not the noise-amplifying difference of two samples. z derivatives are central
@@ -81,11 +89,11 @@ class ClosureSettings:
     n_bootstrap: int = 2000
     confidence: float = 0.95
     c_max: float | None = None            # None → static packing of the run
-    reference: str = "global"             # "global" c_max, or "per_bin" static reference
+    reference: str = "auto"               # "auto", "per_bin" static reference, or "global" c_max
     seed: int = 0
 
     def __post_init__(self):
-        require_choice("reference", self.reference, ("global", "per_bin"))
+        require_choice("reference", self.reference, ("auto", "global", "per_bin"))
         require_range("window_samples", self.window_samples, 5, 10_001)
         if self.window_samples % 2 == 0:
             raise ParameterError("window_samples", self.window_samples, "an odd integer ≥ 5")
@@ -137,6 +145,7 @@ class ClosureResult:
     r2_isotonic: float
     settings: ClosureSettings
     mask: np.ndarray               # (nt, nz) flowing samples used
+    reference: str = "global"      # the static reference used ("global" or "per_bin")
 
     @property
     def residual_m_s2(self) -> np.ndarray:
@@ -153,7 +162,7 @@ class ClosureResult:
                 "smoothing_bias": self.smoothing_bias,
                 "c_noise_smoothed": self.c_noise_smoothed,
                 "ols_slope": self.ols_slope, "ols_intercept_m_s2": self.ols_intercept_m_s2,
-                "window_samples": self.settings.window_samples,
+                "window_samples": self.settings.window_samples, "reference": self.reference,
                 "deficit_range": [float(self.deficit.min()), float(self.deficit.max())]
                 if self.deficit.size else [math.nan, math.nan]}
 
@@ -305,6 +314,24 @@ def static_reference(fields: Fields, bins):
     return ref, se
 
 
+def static_structure_resolved(fields: Fields, bins, factor: float = 3.0) -> bool:
+    """True when the static packing's bin-to-bin structure exceeds its sampling error.
+
+    Structure: std over ``bins`` of the per-bin static medians. Error: rms over bins of half
+    the difference between the medians of the first and second halves of the static record —
+    unlike σ/√n this also holds for time-correlated noise (as long as the record is long
+    against the correlation time). Resolved when structure > ``factor`` × error.
+    """
+    before = fields.time_s < fields.outlet_open_time_s if fields.opened else \
+        np.zeros(fields.nt, dtype=bool)
+    c = fields.particle_fraction[before][:, bins]
+    if c.shape[0] < 16 or c.shape[1] < 3:
+        return False
+    half = c.shape[0] // 2
+    error = 0.5 * np.sqrt(np.mean((np.median(c[:half], axis=0) - np.median(c[half:], axis=0)) ** 2))
+    return bool(np.std(np.median(c, axis=0)) > factor * error)
+
+
 def _erode_mask(flowing, t_margin: int, z_margin: int):
     from scipy import ndimage
     structure = np.ones((2 * t_margin + 1, 2 * z_margin + 1), dtype=bool)
@@ -360,9 +387,12 @@ def extract_closure(fields: Fields, settings: ClosureSettings = ClosureSettings(
         fronts = detect_fronts(fields, front_rule)
     c_max_static, spread, c_max_se = static_packing(fields, fronts)
     ref_bins, ref_se_bins = static_reference(fields, fronts.bins)
+    reference = settings.reference
+    if reference == "auto":
+        reference = "per_bin" if static_structure_resolved(fields, fronts.bins) else "global"
     if settings.c_max is not None:
         c_max = settings.c_max
-    elif settings.reference == "per_bin":
+    elif reference == "per_bin":
         c_max = np.where(np.isfinite(ref_bins), ref_bins, c_max_static)
     else:
         c_max = c_max_static
@@ -460,7 +490,7 @@ def extract_closure(fields: Fields, settings: ClosureSettings = ClosureSettings(
     pick = rng.integers(0, n_blocks, size=(settings.n_bootstrap, n_blocks))
     if settings.c_max is not None:
         delta_all = np.zeros((settings.n_bootstrap, nz_pad))
-    elif settings.reference == "global":
+    elif reference == "global":
         delta_all = np.repeat(rng.standard_normal((settings.n_bootstrap, 1)) * c_max_se,
                               nz_pad, axis=1)
     else:
@@ -506,7 +536,8 @@ def extract_closure(fields: Fields, settings: ClosureSettings = ClosureSettings(
                          c_max_spread=spread, c_max_se=float(c_max_se), ols_slope=float(ols_slope),
                          ols_intercept_m_s2=float(ols_icpt), deficit=d, forcing_m_s2=F,
                          regressor_m_s2=X, acceleration_m_s2=a, isotonic_deficit=d_sorted,
-                         isotonic_phi=phi, r2_isotonic=r2_iso, settings=settings, mask=mask)
+                         isotonic_phi=phi, r2_isotonic=r2_iso, settings=settings, mask=mask,
+                         reference=reference)
 
 
 # ---------------------------------------------------------------------------- stability

@@ -7,25 +7,29 @@ bead every step (coupling/), then extract the fronts and J (validation/fronts.py
 closure.py), run the continuum bubble model with the DEM's J, c_max and K
 (continuum_fit.py), and write the HTML + Markdown report in the run directory.
 
-Built-in default (chosen to finish well inside 10 minutes on 2 cores, cold cache):
-an 8 mm section (≈ 13k beads) with a 30° cone of aperture 1.5 mm; beads softened to
-E = 1e6 Pa (dt ≈ 4 µs; wave speeds scale as √E, so skeleton fronts are ≈ 3× slower than at
-E = 1e7 and are resolved by 20 µs samples); 40 ms of flow after opening. The permeability
-is scaled by 0.01 (SPEC §7: the short section's regime number L·v_sound/D rises from ≈ 0.2
-to ≈ 20, so the air is trapped during a front's transit and the pressure term of the J
-closure is not negligible); the report labels every front speed with that regime number.
+Built-in default (chosen to finish well inside 10 minutes on 2 cores, cold cache): an 8 mm
+section (≈ 13k beads) with a 30° cone of aperture 1.5 mm; beads softened to E = 1e6 Pa
+(dt ≈ 4 µs; wave speeds scale as √E, so skeleton fronts are ≈ 3× slower than at E = 1e7 and
+are resolved by 20 µs samples), settled to rest. Protocol: plugged 2 ms, open for 20 ms (the
+decompaction front, then the grains accelerating — the phase the J closure describes), then
+an arch closes the aperture (dem/deck.py: the beads in it are arrested) for 25 ms: the
+blockage front. The air has the real Carman–Kozeny permeability (``permeability_scale`` 1).
 
-What it shows (measured 2026-12-14, deck version 6, settled to rest): 3 min 48 s wall from a
-cold cache with a second job sharing the two cores. A decompaction front rising at
-17.4 m/s [14.7, 20.0] in the trapped regime L·v_sound/D ≈ 17.5 (SPEC §7 reports ≈ 16 m/s at
-K/100), a pressure dip of ≈ 60 Pa, and a continuous (not intermittent) discharge,
-q ≈ 9 mm/s, so no blockage front. In that steady, friction-limited flow the material
-acceleration does not follow the J closure (R² ≈ 0, J = −0.12 [−2.4, 2.7]), which the report
-states; the continuum model is then run at J = 0. Narrower apertures (0.7 mm) nearly jam
-(q ≈ 0.5 mm/s); sjkr cohesion at 1.5e5 J/m³ is beyond the sjkr/Hertz balance at E = 1e6
-(dem/config.py refuses it), and at 1.25e4 J/m³ with a 2 mm aperture (intermittent for
-20–50 ms in a dry 3 mm section) this section arrests at once; so intermittent flow is not
-the default.
+Why the real permeability and not K/100 (SPEC §7's air-controlled regime): measured on this
+section, at K/100 the air cannot enter fast enough for the column to follow the outlet — the
+column slides down at an air-limited ≈ 3.5 mm/s while the outlet empties the cone
+(q ≈ 9 mm/s), so 15 ms after an arch closes the aperture the column is still sliding into the
+emptied cone and no blockage front reaches the tube bins. At the real K the column follows the
+outlet and the arch sends a blockage front up within ≈ 1 ms; the price is the regime number
+L·v_sound/D ≈ 0.2 (the air drains across the section during a front's transit), so the fronts
+run at the grain skeleton's speed and the report says so.
+
+What it shows (measured 2026-12-14/15, deck version 6): decompaction front 1.46 m/s
+[1.16, 2.67] (the skeleton speed at E = 1e6: SPEC §7's 5.4 m/s at E = 1e7 × √0.1 = 1.7 m/s);
+blockage front 6.0 m/s [5.4, 6.6], faster than the mass-balance shock v⁺c⁺/(c_max − c⁺) =
+3.8 m/s [3.2, 4.6] (an elastic wave runs ahead of the compaction in a soft skeleton); J from
+the accelerating phase ≈ 24 [5, 45] with R² ≈ 0.04 (bin-scale acceleration noise dominates
+the variance; the interval, not R², is what bounds J).
 """
 from __future__ import annotations
 
@@ -43,10 +47,10 @@ DEMO_CONFIG = {
     # dem default (2 mm/s bulk, 20 mm/s top layer) the top layer still rattles when the outlet
     # opens, and its creep swamps the decompaction front (measured: 1.3 m/s instead of 17.4 m/s
     # at L·v_sound/D ≈ 17, SPEC §7's air-controlled ≈ 16 m/s).
-    "protocol": {"fill_fraction": 0.3, "flow_s": 0.04, "static_s": 2e-3,
+    "protocol": {"fill_fraction": 0.3, "flow_s": 0.02, "blocked_s": 0.025, "static_s": 2e-3,
                  "settle_velocity_m_s": 4e-4},
     "output": {"snapshot_interval_s": 0.0},
-    "air": {"sample_interval_s": 2e-5, "permeability_scale": 0.01},
+    "air": {"sample_interval_s": 2e-5, "permeability_scale": 1.0},
 }
 
 
@@ -100,7 +104,7 @@ def run_demo(out_dir="runs/demo", use_cache: bool = True, flow_s: float | None =
     out_dir = Path(out_dir)
     t0 = time.perf_counter()
     print(f"[demo] coupled section run in {out_dir} (settle or cached packing → plugged → "
-          f"open → flow)", file=sys.stderr, flush=True)
+          f"open → flow → arch closes → blocked)", file=sys.stderr, flush=True)
     run_section(cfg, out_dir, cache_dir=cache_dir, use_cache=use_cache, progress=_printer())
     print(f"[demo] DEM + air done in {time.perf_counter() - t0:.0f} s; analysing",
           file=sys.stderr, flush=True)

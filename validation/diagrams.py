@@ -63,6 +63,8 @@ def _mark(ax, fields: Fields, probes=True):
     t_ms = 1e3
     if fields.opened:
         ax.axvline(fields.outlet_open_time_s * t_ms, color="k", lw=1.0, ls="-")
+    if math.isfinite(fields.outlet_close_time_s):      # the arch closed the outlet again
+        ax.axvline(fields.outlet_close_time_s * t_ms, color="k", lw=1.0, ls="-.")
     ax.axhline(fields.outlet_z_m * 1e3, color="k", lw=1.0, ls=":")
     if probes:
         for zp in fields.probe_z_m:
@@ -111,9 +113,9 @@ def spacetime_figure(fields: Fields, fronts=None, max_columns: int = 1500) -> Fi
                 ax.plot(fit.time_s * 1e3, fit.z_m * 1e3, ".", color="magenta", ms=2)
         ax.set_ylim(z.max() + 0.5 * fields.bin_width_m * 1e3, 0.0)   # z grows downward
         ax.set_ylabel("depth z (mm)")
-    axes[0].set_title("spatio-temporal diagrams — solid: outlet opens; dotted: top of the "
-                      "outlet cone; dashed: probes; orange/magenta: decompaction/blockage "
-                      "crossings", fontsize=9)
+    axes[0].set_title("spatio-temporal diagrams — solid: outlet opens; dash-dot: arch closes "
+                      "it; dotted: top of the outlet cone; dashed: probes; orange/magenta: "
+                      "decompaction/blockage crossings", fontsize=9)
     axes[-1].set_xlabel("time (ms)")
     return fig
 
@@ -128,6 +130,8 @@ def pressure_traces_figure(fields: Fields) -> Figure:
         ax.plot(t, probe_pressure(fields, zp) - fields.p0_pa, lw=1.0, label=f"z = {zp*1e3:.1f} mm")
     if fields.opened:
         ax.axvline(fields.outlet_open_time_s * 1e3, color="k", lw=1.0)
+    if math.isfinite(fields.outlet_close_time_s):
+        ax.axvline(fields.outlet_close_time_s * 1e3, color="k", lw=1.0, ls="-.")
     ax.axhline(0.0, color="0.5", lw=0.5)
     ax.set_xlabel("time (ms)")
     ax.set_ylabel("δp = p − p₀ (Pa)")

@@ -209,6 +209,20 @@ class Fields:
         """Whether the outlet was opened during the recorded interval."""
         return math.isfinite(self.outlet_open_time_s)
 
+    @property
+    def outlet_close_time_s(self) -> float:
+        """When the arch closed the outlet again (dem's blocked stage), s; NaN if it never did.
+
+        Optional in the contract: coupling writes it in ``fields.npz`` (kept in ``extra``),
+        dem in ``summary.json``."""
+        value = self.extra.get("outlet_close_time_s")
+        if value is None and isinstance(self.summary, dict):
+            value = self.summary.get("outlet_close_time_s")
+        try:
+            return float(np.asarray(value, dtype=float).reshape(()))
+        except (TypeError, ValueError):
+            return math.nan
+
     def tube_bins(self) -> np.ndarray:
         """Boolean mask (nz,) of bins in the cylindrical tube (centre above the outlet cone)."""
         return self.z_m < self.outlet_z_m

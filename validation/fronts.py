@@ -40,12 +40,20 @@ of n Δt, and a fixed threshold crosses it earlier where the jump is larger, so 
 drift from the front by up to n Δt/2 along the section: the interval is widened on both sides
 by |w|² (n Δt/2)/span(z) (``systematic_m_s``).
 
+Episodes are cleaned before cycles are counted: a pause shorter than ``min_stop_s`` is merged
+into the flow around it and a flow episode shorter than ``min_flow_s`` is dropped (defaults
+2 ms; measured in DEM sections: a bin that has just started to flow pauses for ≈ 1 ms in the
+elastic rebound behind the decompaction front, and a blocked bin twitches for ≈ 1.5 ms in the
+rebound behind the blockage front — neither is a cycle).
+
 Mass-balance prediction
 -----------------------
 For every bin the state just above the arriving blockage front is the linear extrapolation to
-the crossing time of c and v over the ``upstream_samples`` samples that end ``guard_samples``
+the start of the front's deceleration ramp (the last sample at which the smoothed velocity was
+still ≥ ``ramp_fraction`` × its median over the episode; for a sharp shock this is the
+crossing itself) of c and v over the ``upstream_samples`` samples that end ``guard_samples``
 before it; c behind the front is the median of c over as many samples starting ``guard``
-samples after it. |v_bf|_pred = v⁺ c⁺/(c_behind − c⁺) per bin (plotted); the run's value
+samples after the crossing. |v_bf|_pred = v⁺ c⁺/(c_behind − c⁺) per bin (plotted); the run's value
 pools the bins as Σ v⁺c⁺ / Σ (c_behind − c⁺) (a ratio of sums: the per-bin ratio divides by a
 small noisy deficit and is biased high), with a bootstrap-over-bins 95 % interval. Bins are
 treated as independent, so the interval ignores errors common to all bins.
@@ -83,6 +91,9 @@ class FrontRule:
     top_edge_bins: int = 1          # bins next to the feed at the top are left out
     guard_samples: int = 4
     upstream_samples: int = 16
+    min_stop_s: float = 2e-3        # a pause shorter than this is not a blockage (merged)
+    min_flow_s: float = 2e-3        # a flow episode shorter than this is not a cycle (dropped)
+    ramp_fraction: float = 0.5      # mass balance: state before v falls below this × its level
 
     def __post_init__(self):
         require_choice("signal", self.signal, SIGNALS)
@@ -95,6 +106,9 @@ class FrontRule:
         require_range("top_edge_bins", self.top_edge_bins, 0, 1000)
         require_range("guard_samples", self.guard_samples, 0, 1000)
         require_range("upstream_samples", self.upstream_samples, 3, 10_000)
+        require_range("min_stop_s", self.min_stop_s, 0.0, None)
+        require_range("min_flow_s", self.min_flow_s, 0.0, None)
+        require_range("ramp_fraction", self.ramp_fraction, 0.0, 1.0, lo_open=True, hi_open=True)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -226,6 +240,34 @@ def _scan_events(signal, threshold, start, persist, max_events):
     return on_idx, off_idx
 
 
+def _clean_events(on_idx, off_idx, min_stop: int, min_flow: int):
+    """Merge pauses shorter than ``min_stop`` samples into the flow around them, then drop
+    flow episodes shorter than ``min_flow`` samples (a bin's events in order, −1 = none).
+
+    Why: a bin that has just started to flow can pause for a fraction of a millisecond (the
+    elastic rebound behind a decompaction front in DEM), and a blocked bin can twitch after
+    the blockage front (its rebound); neither is a cycle of the flow. Loops over bins × events
+    (tens), not samples.
+    """
+    nb, ne = on_idx.shape
+    on_out = -np.ones_like(on_idx)
+    off_out = -np.ones_like(off_idx)
+    for j in range(nb):
+        episodes = []
+        for e in range(ne):
+            if on_idx[j, e] < 0:
+                break
+            k_on, k_off = int(on_idx[j, e]), int(off_idx[j, e])
+            if episodes and episodes[-1][1] >= 0 and k_on - episodes[-1][1] < min_stop:
+                episodes[-1][1] = k_off              # pause too short: one episode
+            else:
+                episodes.append([k_on, k_off])
+        kept = [ep for ep in episodes if ep[1] < 0 or ep[1] - ep[0] >= min_flow]
+        for e, (k_on, k_off) in enumerate(kept):
+            on_out[j, e], off_out[j, e] = k_on, k_off
+    return on_out, off_out
+
+
 def _crossing_time(t, s, k, th):
     """Linear interpolation of the θ crossing between samples k−1 and k."""
     s0, s1 = s[k - 1], s[k]
@@ -310,6 +352,9 @@ def flow_events(fields: Fields, rule: FrontRule = FrontRule(), max_events: int =
     start = int(np.argmax(after)) if after.any() else fields.nt
     on_idx, off_idx = _scan_events(np.ascontiguousarray(smooth), threshold, start,
                                    rule.persistence_samples, max_events)
+    dt = fields.sample_interval_s
+    on_idx, off_idx = _clean_events(on_idx, off_idx, int(math.ceil(rule.min_stop_s / dt)),
+                                    int(math.ceil(rule.min_flow_s / dt)))
     t = fields.time_s
     on_t = np.full(on_idx.shape, np.nan)
     off_t = np.full(off_idx.shape, np.nan)
@@ -325,7 +370,8 @@ def flow_events(fields: Fields, rule: FrontRule = FrontRule(), max_events: int =
             if k_off >= 0:
                 off_t[jb, ev] = _crossing_time(t, smooth[:, jb], k_off, threshold[jb])
     return {"bins": bins, "threshold": threshold, "sigma": sigma, "on_time_s": on_t,
-            "off_time_s": off_t, "on_idx": on_idx, "off_idx": off_idx, "flowing": flowing}
+            "off_time_s": off_t, "on_idx": on_idx, "off_idx": off_idx, "flowing": flowing,
+            "smooth": smooth}
 
 
 def fit_front(kind: str, cycle: int, z, t, time_resolution_s: float = 0.0) -> FrontFit | None:
@@ -350,8 +396,16 @@ def fit_front(kind: str, cycle: int, z, t, time_resolution_s: float = 0.0) -> Fr
                     systematic_m_s=float(abs(sys_err)))
 
 
+def _ramp_start(smooth_v, k_on: int, k_off: int, fraction: float) -> int:
+    """Last sample before ``k_off`` at which the smoothed velocity was still ≥ ``fraction`` ×
+    its median over the episode: where the blockage front's deceleration ramp begins."""
+    level = float(np.median(smooth_v[k_on:k_off]))
+    above = np.flatnonzero(smooth_v[k_on:k_off] >= fraction * level)
+    return k_on + int(above[-1]) + 1 if above.size else k_off
+
+
 def _mass_balance(fields: Fields, bins, off_t, off_idx, rule: FrontRule, cycle: int,
-                  rng) -> MassBalance | None:
+                  rng, on_idx=None, smooth=None) -> MassBalance | None:
     c_all, v_all, t = fields.particle_fraction, fields.grain_velocity_m_s, fields.time_s
     g, m = rule.guard_samples, rule.upstream_samples
     zs, cps, vps, cbs = [], [], [], []
@@ -359,8 +413,14 @@ def _mass_balance(fields: Fields, bins, off_t, off_idx, rule: FrontRule, cycle: 
         k = off_idx[jb, cycle]
         if k < 0 or k - g - m < 0 or k + g + m > fields.nt:
             continue
-        sl = slice(k - g - m, k - g)
-        tt = t[sl] - off_t[jb, cycle]
+        # "just above the front": before the stop's own ramp (a DEM blockage front is an
+        # elastic wave that decelerates the grains over ~1 ms, not a sharp shock)
+        k_up = k if smooth is None else min(k, _ramp_start(smooth[:, jb], int(on_idx[jb, cycle]), int(k),
+                                                           rule.ramp_fraction))
+        if k_up - g - m < 0:
+            continue
+        sl = slice(k_up - g - m, k_up - g)
+        tt = t[sl] - t[k_up]
         # linear extrapolation of the upstream state to the crossing time
         A = np.vstack([np.ones_like(tt), tt]).T
         (c0, _), *_ = np.linalg.lstsq(A, c_all[sl, j], rcond=None)
@@ -421,7 +481,8 @@ def detect_fronts(fields: Fields, rule: FrontRule = FrontRule(), seed: int = 0) 
             fit = fit_front("blockage", cyc, z, off, resolution)
             if fit is not None:
                 block.append(fit)
-                m = _mass_balance(fields, bins, ev["off_time_s"], ev["off_idx"], rule, cyc, rng)
+                m = _mass_balance(fields, bins, ev["off_time_s"], ev["off_idx"], rule, cyc, rng,
+                                  on_idx=ev["on_idx"], smooth=ev["smooth"])
                 if m is not None:
                     mb.append(m)
     return FrontAnalysis(rule=rule, bins=bins, threshold=ev["threshold"],

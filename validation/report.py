@@ -133,6 +133,8 @@ def _parameters_rows(fields: Fields) -> list[tuple[str, str]]:
             ("top of outlet cone z", f"{fields.outlet_z_m*1e3:.4g} mm"),
             ("outlet opened at", f"{fields.outlet_open_time_s*1e3:.4g} ms" if fields.opened
              else "never"),
+            ("arch closed the outlet at", f"{fields.outlet_close_time_s*1e3:.4g} ms"
+             if math.isfinite(fields.outlet_close_time_s) else "never (no blocked stage)"),
             ("probe depths", ", ".join(f"{z*1e3:.3g}" for z in fields.probe_z_m) + " mm"),
             ("p₀", f"{fields.p0_pa:.6g} Pa"), ("tube radius", f"{fields.tube_radius_m*1e3:.4g} mm"),
             ("grain density", f"{fields.grain_density_kg_m3:.5g} kg/m³")]
@@ -254,11 +256,17 @@ def closure_verdict(cl: ClosureResult) -> str:
     """One sentence on whether the linear J closure describes the run (from R² and the CI)."""
     lo, hi = cl.j_ci
     if not math.isfinite(cl.r2) or cl.r2 < 0.2:
-        return (f"The linear closure explains {max(cl.r2, 0.0) * 100:.0f} % of the variance of the "
-                f"material acceleration (free monotone closure: "
-                f"{max(cl.r2_isotonic, 0.0) * 100:.0f} %): in this run the acceleration does not "
-                f"follow (c_max − c)(g − ∂p/∂z/(ρc)) — e.g. a steady, friction-limited discharge "
-                f"has a ≈ 0 while c_max − c > 0 — so J is not a property of the run; the data only "
+        share = (f"The linear closure explains {max(cl.r2, 0.0) * 100:.0f} % of the variance of "
+                 f"the material acceleration (free monotone closure: "
+                 f"{max(cl.r2_isotonic, 0.0) * 100:.0f} %)")
+        if lo > 0.0:
+            # a bounded, positive slope under a variance dominated by bin-scale noise
+            return (f"{share}, so most of the acceleration's variance is bin-scale fluctuation, "
+                    f"not closure; the mean trend is still resolved: J > 0 at 95 % and the data "
+                    f"bound it to [{lo:.3g}, {hi:.3g}] (see the J-stability table).")
+        return (f"{share}: in this run the acceleration does not follow "
+                f"(c_max − c)(g − ∂p/∂z/(ρc)) — e.g. a steady, friction-limited discharge has "
+                f"a ≈ 0 while c_max − c > 0 — so J is not a property of the run; the data only "
                 f"bound it to [{lo:.3g}, {hi:.3g}].")
     if lo <= 0.0 <= hi:
         return f"J is not distinguishable from 0 at 95 % ([{lo:.3g}, {hi:.3g}])."
