@@ -36,7 +36,10 @@ deck version, number of ranks); the cache directory is ``cache_dir`` or
 ``$GRANPIPE_CACHE`` or ``~/.cache/granpipe/packings``.
 
 Outlet flow: each bead leaving the aperture wraps through the periodic z boundary, which
-decrements its z image count, so the mass that has left is M_out = −Σ m_i n_z,i exactly.
+decrements its z image count, so the mass that has wrapped is −Σ m_i n_z,i exactly; the mass
+that has left through the aperture is that plus the mass of the beads below the aperture plane
+(z < 0) not yet wrapped, M_out = Σ m_i (−n_z,i + [z_i < 0]) — continuous across a wrap, and
+without the fall time through the drop gap (≈ 15 ms for 2 mm) as a delay.
 F_m is its increase over a sample interval divided by the interval, q = F_m / (ρ π R²).
 
 Measurements of the settled bed (kernels in this module, pure numpy):
@@ -158,7 +161,10 @@ class _OutletSampler:
 
     def mass_out(self, engine) -> float:
         iz = engine.images()[:, 2]
-        return float(engine.allreduce_sum(-float(np.dot(np.array(engine.masses()), iz))))
+        m = np.asarray(engine.masses())
+        # wrapped beads, plus those already below the aperture plane (z = 0) and still falling
+        below = engine.positions()[:, 2] < 0.0
+        return float(engine.allreduce_sum(-float(np.dot(m, iz)) + float(np.sum(m[below]))))
 
     def sample(self, engine):
         self.rows_t.append(engine.time_s)
