@@ -3,7 +3,8 @@
 
 Prints the wall time of the kernel for the second second of the default run (air outlet law;
 the first second includes the opening transient; both are printed), the cost per cell-step,
-the same second with the pressure-blind outlet law (the cost of the air law), and, as
+the same second with the pressure-blind outlet law (the cost of the air law), the same
+second of the whole-tube cycle case of the comparison, and, as
 the baseline measured in the same run, the same model with the time step capped at the
 explicit pressure-diffusion limit dz²/(2D) — what the linearly implicit Darcy stage saves.
 
@@ -59,6 +60,12 @@ def main() -> None:
           f"{steps4} steps → the air outlet law (implicit bisection at the orifice + orifice "
           f"conductance) costs {wall2 / wall4:.2f}× wall, {cpu2 / cpu4:.2f}× CPU, "
           f"{1e9 * (cpu2 / steps2 - cpu4 / steps4):.0f} ns CPU per step")
+    # the whole-tube cycle case of the comparison (J = 60, K ×0.1, ℓ_m = 20 mm, δ = 3 mm)
+    cycle = base.replace(mobility_prefactor=60.0, permeability_scale=0.1, mobility_length_m=0.02,
+                         outlet_aperture_m=3e-3)
+    wall5, steps5, cpu5 = _time_seconds(cycle, 1.0, 2.0)
+    print(f"  whole-tube cycle case, t = 1–2 s: {wall5:.3f} s wall ({cpu5:.3f} s CPU), {steps5} steps "
+          f"[target < 2 s: {'met' if wall5 < 2.0 else 'NOT met'} in wall time]")
     lm = base.replace(mobility_length_m=0.02)
     wall3, steps3, cpu3 = _time_seconds(lm, 0.0, 1.0)
     print(f"  ℓ_m = 20 mm, t = 0–1 s:         {wall3:.3f} s wall ({cpu3:.3f} s CPU), {steps3} steps")

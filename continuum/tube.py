@@ -98,6 +98,53 @@ than a column-scale depression can build there. A further structural reason: the
 has no steady flowing state with ũ > 0 (it accelerates unless ∂p/∂z = ρ c g), so flow in the
 tube is always cell-scale stop-and-go.
 - ``closed_ends=True`` shuts both ends for grains and air (conservation tests).
+
+Candidate mechanisms of a whole-tube cycle (measured for issue 7; ``--compare``, ``--scan``)
+-------------------------------------------------------------------------------------------
+(a) The arch at the constriction as a hysteretic outlet (``outlet_restart_g_ratio`` = r, an
+    arch strength in units of g_eff/g; not from SPEC or DEM — SPEC §6 only says cohesion is
+    the knob). Its hold time is bimodal, with nothing in between: for r up to ≈ 1.1 (base)
+    every stop ends within ≈ 2 ms (the orifice's Darcy leak refills the bottom cell in
+    ≈ 30 µs, and a still-flowing column keeps g_eff/g swinging over ≈ −0.3…1.9); for
+    r ≳ 1.15 the first stop is final. Reason: once the outlet is blocked the column comes to
+    rest and its pressure relaxes monotonically to p₀ (pressure diffusion), so g_eff/g → 1
+    and the only excursion above 1 is the ≈ 10 % overshoot of the compaction right after the
+    stop. No slow restart clock exists, so (a) cannot hold a blockage for ≳ L/|v_bf|.
+    r → 0 gives back the plain law exactly (tested). Not needed for the cycle below.
+(b) A closure with a flowing state. With ℓ_m = 20 mm the whole column does flow, steadily;
+    at the paper's J = 450 and Carman–Kozeny K it never jams: the depression it builds
+    (a few 100 Pa) keeps ∂p/∂z below ρ c g (the J closure decelerates only above it) on all
+    but ≈ 0.1 % of faces and frames. A rate-independent Janssen resistance was not added:
+    J ũ already is the fraction of the weight the walls do not carry, and a rate-independent
+    term cannot give a flowing steady state either.
+(c) The J closure's own air-driven instability, once the outlet does not cap the flux
+    (δ = 3 mm: q_B ≈ 0.063 m/s, the circular-orifice equivalent of the experiment's largest
+    q̄ ≈ 0.08 m/s) and the air cannot drain across a flowing band (K scaled ×0.1–0.3, NAMED).
+    - J = 450: a train of bands rising from the outlet, T ≈ 0.02–0.06 s, several in the tube
+      at once, so the tube never stops as a whole.
+    - J = 30–100 (J is SPEC's adjustable parameter; the paper's 450 is not a measurement),
+      K ×0.1–0.2, ℓ_m = 20 mm: the WHOLE-TUBE CYCLE, one band per period and the tube
+      static in between. Base cycle J = 60, K ×0.1, ℓ_m = 20 mm, δ = 3 mm: flow starts at
+      the bottom, a decompaction front runs up at ≈ 7.8 m/s (same at δ = 2.75 mm, i.e.
+      independent of q̄), the blockage front follows from the bottom at ≈ 13–21 m/s (growing
+      with q̄), grains move at ≈ 0.18 m/s, δp falls to −3 kPa at 950 mm and −8 kPa at
+      200 mm, overshoots above p₀ after blockage, T_f shrinks toward the top (0.10 s at
+      950 mm → 0.028 s at 200 mm), δp/δc ≈ γp₀/(c(1−c)), ⟨Q_a⟩/(πR²) ≈ q̄/c̄ within 4 %,
+      T ≈ 0.13–0.15 s. The same at dz = 4 and 2 mm within 7 % (tested); at 1 mm T is
+      ≈ 17 % shorter. The air outlet law lengthens and cleans the cycle (the band's
+      depression throttles the orifice to ≈ 15 % of q_B, which recovers as it relaxes), but
+      is not its trigger: with the pressure-blind outlet the bands remain (T ≈ 0.07–0.1 s).
+      At Carman–Kozeny K (same J, δ, ℓ_m) the column flows continuously.
+    It is a TRANSIENT: it lasts the first ≈ 3–4 s after the outlet opens (≈ 25 cycles).
+    Over (L/2)²/D ≈ 8.5 s (K ×0.1) the mean depression of the column relaxes (⟨δp⟩ at 700 mm
+    −1.4 kPa → −20 Pa) and the column decompacts (c̄ 0.6276 → 0.6246 over 10 s); at
+    27–30 s the same case is a train of several bands at once (swing 0.35, T ≈ 0.05 s).
+    J = 30 and ℓ_m = 0 behave the same way (measured over 10 s).
+    What it does not reproduce: a cycle that persists; K ×0.1–0.2 is needed (so
+    √(D T) ≈ 0.08 m ≪ L/2, where the experiment has √(D T) ~ L/2); T is ≈ 2× short and
+    grows (not falls) with q̄; δp is ≈ 3× too deep; T_f/T near the top is ≈ 0.3 (experiment
+    0.1); while it lasts ⟨δp⟩ is a mean depression of ≈ 1.4 kPa (experiment within 25 Pa).
+    See the cycle table of ``--compare``.
 """
 from __future__ import annotations
 
@@ -114,7 +161,7 @@ from continuum.validate import ParameterError, require_choice, require_positive,
 __all__ = ["TubeParams", "TubeState", "TubeResult", "TubeStepper", "advance_tube",
            "beverloo_flux_m_s", "initial_static_column", "state_from_profiles", "run_tube",
            "air_density_at", "pressure_from_state", "analyse_tube", "COMPARISON_CASES",
-           "comparison_row", "observations_table", "cases_table", "PROBE_HEIGHTS_M"]
+           "comparison_row", "observations_table", "cycle_table", "cases_table", "PROBE_HEIGHTS_M"]
 
 # Reference air density at p₀ (kg/m³; dry air at 20 °C). Air inertia is neglected, so only
 # ratios ρ_a/ρ_a0 enter the dynamics; the value sets the unit of the air-mass bookkeeping.
@@ -522,9 +569,10 @@ def advance_tube(c, m, p, v, t, t_end,
         [7] elapsed time (s).
     darcy_face_accum : (N+1,) float array
         ∫ (Darcy mass flux / ρ_a) dt per face (m), downward positive.
-    outlet_state : (3,) float array
+    outlet_state : (5,) float array
         [0] 1 while the outlet is blocked (q_out = 0), else 0 (kept across calls for the
-        restart threshold); [1] number of blockages (added to); [2] ∫ outlet-blocked dt (s).
+        restart threshold); [1] number of blockages (added to); [2] ∫ outlet-blocked dt (s);
+        [3] longest single blockage so far (s); [4] duration of the current/last blockage (s).
     """
     n = c.shape[0]
     vn = work[0]
@@ -649,8 +697,12 @@ def advance_tube(c, m, p, v, t, t_end,
             if qo <= 0.0:
                 if outlet_state[0] == 0.0:
                     outlet_state[1] += 1.0
+                    outlet_state[4] = 0.0
                 outlet_state[0] = 1.0
                 outlet_state[2] += dt
+                outlet_state[4] += dt
+                if outlet_state[4] > outlet_state[3]:
+                    outlet_state[3] = outlet_state[4]
             else:
                 outlet_state[0] = 0.0
             G[n] = qo
@@ -807,7 +859,7 @@ class TubeStepper:
         self.work = np.zeros((14, n + 1))
         self.accum = np.zeros(8)
         self.darcy_face = np.zeros(n + 1)
-        self.outlet_state = np.zeros(3)
+        self.outlet_state = np.zeros(5)
         self.n_steps = 0
 
     def advance_to(self, t_end: float) -> None:
@@ -954,7 +1006,9 @@ def run_tube(params: TubeParams, duration_s: float, frame_interval_s: float = 1e
         air_mass_injected_kg_m2=float(acc[4]), grain_volume_in_m=float(acc[1]),
         grain_volume_out_m=float(acc[0]), n_steps=stepper.n_steps, wall_time_s=wall,
         info={"outlet_blockages": int(stepper.outlet_state[1]),
-              "outlet_blocked_time_s": float(stepper.outlet_state[2])})
+              "outlet_blocked_time_s": float(stepper.outlet_state[2]),
+              "outlet_longest_blockage_s": float(stepper.outlet_state[3]),
+              "outlet_blocked_at_end": bool(stepper.outlet_state[0] > 0.0)})
 
 
 # ------------------------------------------------------------------------------------------
@@ -981,6 +1035,32 @@ def _matched_lag(events_low, events_high, max_lag_s):
         if j < events_high.size and events_high[j] - t <= max_lag_s:
             lags.append(events_high[j] - t)
     return np.asarray(lags)
+
+
+def _spectral_period(time_s: np.ndarray, signal: np.ndarray) -> float:
+    """Period (s) of the strongest peak of the power spectrum of a uniformly sampled signal.
+
+    Frequencies below 2/span (fewer than two periods in the window) are excluded; the peak is
+    refined by a parabola through the log power of its neighbours. NaN for a flat signal.
+    """
+    x = np.asarray(signal, dtype=float) - np.mean(signal)
+    if x.size < 16 or not np.any(x):
+        return float("nan")
+    dt = float(time_s[1] - time_s[0])
+    power = np.abs(np.fft.rfft(x * np.hanning(x.size))) ** 2
+    freq = np.fft.rfftfreq(x.size, dt)
+    ok = freq >= 2.0 / (x.size * dt)
+    if ok.sum() < 3:
+        return float("nan")
+    idx = np.nonzero(ok)[0]
+    k = int(idx[np.argmax(power[idx])])
+    f = freq[k]
+    if 0 < k < power.size - 1 and np.all(power[k - 1:k + 2] > 0):
+        a, b, c3 = np.log(power[k - 1:k + 2])
+        den = a - 2.0 * b + c3
+        if den < 0:
+            f = freq[k] + 0.5 * (a - c3) / den * (freq[1] - freq[0])
+    return float(1.0 / f) if f > 0 else float("nan")
 
 
 def analyse_tube(result: TubeResult, transient_s: float | None = None,
@@ -1059,12 +1139,40 @@ def analyse_tube(result: TubeResult, transient_s: float | None = None,
                               if prm.outlet_law == "air" else 0.0)
     out["orifice_relaxation_time_s"] = (prm.dz_m * l_eff * (1.0 - prm.c_max) * prm.air_viscosity_pa_s
                                         / (prm.gamma * prm.p0_pa * K_b))
+    out["outlet_longest_blockage_s"] = float(result.info.get("outlet_longest_blockage_s", 0.0))
+    out["outlet_blocked_at_end"] = bool(result.info.get("outlet_blocked_at_end", False))
+    # g_eff/g at the orifice from the recorded frames (air law): the arch-hysteresis option
+    # can only restart a blocked outlet if this reaches outlet_restart_g_ratio
+    if prm.outlet_law == "air":
+        r_or = prm.orifice_length_m / prm.orifice_area_fraction
+        phi = r_or / (0.5 * prm.dz_m + r_or)
+        g_ratio = 1.0 + phi * dp[:, -1] / (prm.grain_density_kg_m3 * c[:, -1] * prm.gravity_m_s2
+                                           * prm.orifice_length_m)
+        gl = g_ratio[late] if late.any() else g_ratio
+        out["outlet_g_ratio_min"] = float(gl.min())
+        out["outlet_g_ratio_max"] = float(gl.max())
+    else:
+        out["outlet_g_ratio_min"] = out["outlet_g_ratio_max"] = float("nan")
+    # the air force against the weight in the column, (∂p/∂z)/(ρ c g) on interior faces: the
+    # J closure decelerates grains only where it exceeds 1 (SPEC §4.10), so a blockage front
+    # driven by air needs it
+    cf = 0.5 * (c[:, 1:] + c[:, :-1])
+    grad_ratio = np.diff(result.pressure_pa, axis=1) / prm.dz_m / (prm.grain_density_kg_m3 * cf
+                                                                  * prm.gravity_m_s2)
+    gr = grad_ratio[late] if late.any() else grad_ratio
+    out["air_gradient_over_weight_max"] = float(gr.max())
+    out["air_gradient_over_weight_p99"] = float(np.percentile(gr, 99))
+    out["air_gradient_over_weight_exceeded_fraction"] = float((gr > 1.0).mean())
     dp_bottom = dp[late, -1] if late.any() else dp[:, -1]
     out["bottom_pressure_mean_pa"] = float(dp_bottom.mean())
     out["bottom_pressure_std_pa"] = float(dp_bottom.std())
     out["c_mean"] = c_mean
     out["q_outlet_max_m_s"] = prm.q_outlet_max_m_s
     out["deficit_max_late"] = float((prm.c_max - c[late]).max()) if late.any() else float("nan")
+    # the same at the capacitance-probe slice (what the experiment measured, SPEC §1)
+    k_probe = int(np.clip(np.searchsorted(z, c_probe_height_m), 0, z.size - 1))
+    out["deficit_max_at_c_probe"] = (float((prm.c_max - c[late, k_probe]).max()) if late.any()
+                                     else float("nan"))
 
     # per-height cycle statistics
     tl = t[late]
@@ -1146,6 +1254,24 @@ def analyse_tube(result: TubeResult, transient_s: float | None = None,
     kc = int(np.clip(np.searchsorted(z, c_probe_height_m), 0, z.size - 1))
     T = per_height[f"{probe_heights_m[1] * 1e3:.0f}mm"]["period_s"]
     out["period_s"] = T
+    # the period from the pressure signal (insensitive to cell-scale flicker of the flowing
+    # test): the strongest peak of the δp power spectrum at the c-probe height, at least two
+    # periods inside the analysed window
+    out["pressure_period_s"] = _spectral_period(tl, dp[late, kc]) if late.sum() > 16 else float("nan")
+    # speeds of flowing bands between ADJACENT probes (250 mm apart), events matched within
+    # half a pressure period: when several bands are in the tube at once (T shorter than the
+    # transit time) the 950 → 200 mm matching above pairs different bands
+    Tp = out["pressure_period_s"]
+    heights = sorted(probe_heights_m, reverse=True)                 # bottom first
+    band = {"onset": [], "stop": []}
+    if np.isfinite(Tp):
+        for lo_h, hi_h in zip(heights[:-1], heights[1:]):
+            for key, idx in (("onset", 0), ("stop", 1)):
+                lags = _matched_lag(events[lo_h][idx], events[hi_h][idx], 0.5 * Tp)
+                if lags.size >= 3 and np.median(lags) > 0:
+                    band[key].append(-(lo_h - hi_h) / float(np.median(lags)))
+    out["band_onset_speed_m_s"] = float(np.median(band["onset"])) if band["onset"] else float("nan")
+    out["band_stop_speed_m_s"] = float(np.median(band["stop"])) if band["stop"] else float("nan")
     K_mean = float(prm.permeability_at(np.array([c_mean if np.isfinite(c_mean) else prm.c_max]))[0])
     D = float(rel.pressure_diffusivity(K_mean, c_mean, prm.p0_pa, prm.gamma, prm.air_viscosity_pa_s))
     out["pressure_diffusivity_m2_s"] = D
@@ -1200,6 +1326,8 @@ COMPARISON_CASES = (
     ("J_100_K_x10_aperture_1.25mm", "phase_locked",
      {"mobility_prefactor": 100.0, "permeability_scale": 10.0, "outlet_aperture_m": 1.25e-3}),
     ("restart_0.5", "hysteresis", {"outlet_restart_g_ratio": 0.5}),
+    ("restart_1.1", "hysteresis", {"outlet_restart_g_ratio": 1.1}),
+    ("restart_1.15", "hysteresis", {"outlet_restart_g_ratio": 1.15}),
     ("restart_2.0", "hysteresis", {"outlet_restart_g_ratio": 2.0}),
     ("lm_20mm", "mobility_length", {"mobility_length_m": 20e-3}),
     ("forced_0.25s", "forcing", {"forcing_amplitude_m_s": 0.01, "forcing_period_s": 0.25}),
@@ -1207,6 +1335,49 @@ COMPARISON_CASES = (
     ("beverloo_lm_20mm", "outlet_law", {"outlet_law": "beverloo", "mobility_length_m": 20e-3}),
     ("dz_4mm", "grid", {"cell_size_m": 4e-3}),
     ("dz_1mm", "grid", {"cell_size_m": 1e-3}),
+    # the self-excited wave train (measured in the scan of issue 7): a wide aperture, so the
+    # outlet does not cap the flux, and K scaled ×0.1 (NAMED: not Carman–Kozeny's value),
+    # so the air cannot drain across a flowing band. Real K at the same aperture for contrast.
+    ("aperture_3.0mm", "aperture_wide", {"outlet_aperture_m": 3.0e-3}),
+    ("waves_K_x0.1_aperture_3mm", "wave_train",
+     {"permeability_scale": 0.1, "outlet_aperture_m": 3.0e-3}),
+    ("waves_K_x0.3_aperture_3mm", "wave_train",
+     {"permeability_scale": 0.3, "outlet_aperture_m": 3.0e-3}),
+    ("waves_K_x0.1_aperture_2mm", "wave_train",
+     {"permeability_scale": 0.1, "outlet_aperture_m": 2.0e-3}),
+    ("waves_K_x0.1_aperture_3mm_lm_20mm", "wave_train",
+     {"permeability_scale": 0.1, "outlet_aperture_m": 3.0e-3, "mobility_length_m": 20e-3}),
+    ("waves_K_x0.1_aperture_3mm_dz_4mm", "wave_train_grid",
+     {"permeability_scale": 0.1, "outlet_aperture_m": 3.0e-3, "cell_size_m": 4e-3}),
+    ("waves_K_x0.1_aperture_3mm_dz_1mm", "wave_train_grid",
+     {"permeability_scale": 0.1, "outlet_aperture_m": 3.0e-3, "cell_size_m": 1e-3}),
+    # the whole-tube cycle (found in the J × K × δ × ℓ_m scans of issue 7): a lower J than the
+    # paper's 450 (J is SPEC's adjustable parameter, to come from DEM), K ×0.1 (NAMED
+    # scaling), ℓ_m = 20 mm (NAMED), a wide aperture. One band per period, tube static between.
+    ("cycle_J60_K_x0.1_lm20_3mm", "cycle",
+     {"mobility_prefactor": 60.0, "permeability_scale": 0.1, "mobility_length_m": 20e-3,
+      "outlet_aperture_m": 3.0e-3}),
+    ("cycle_J60_K_x0.1_lm20_2.75mm", "cycle",
+     {"mobility_prefactor": 60.0, "permeability_scale": 0.1, "mobility_length_m": 20e-3,
+      "outlet_aperture_m": 2.75e-3}),
+    ("cycle_J30_K_x0.2_lm20_3mm", "cycle",
+     {"mobility_prefactor": 30.0, "permeability_scale": 0.2, "mobility_length_m": 20e-3,
+      "outlet_aperture_m": 3.0e-3}),
+    ("cycle_J60_K_x0.1_lm0_3mm", "cycle_variant",
+     {"mobility_prefactor": 60.0, "permeability_scale": 0.1, "outlet_aperture_m": 3.0e-3}),
+    ("cycle_J60_K_x1_lm20_3mm", "cycle_variant",
+     {"mobility_prefactor": 60.0, "mobility_length_m": 20e-3, "outlet_aperture_m": 3.0e-3}),
+    # persistence: the same case run 10× longer (30 s at the default 3 s) and analysed over
+    # its last tenth (after ≈ 3 (L/2)²/D at K ×0.1); keys starting with "_" are run options
+    ("cycle_J60_K_x0.1_lm20_3mm_late", "cycle_late",
+     {"mobility_prefactor": 60.0, "permeability_scale": 0.1, "mobility_length_m": 20e-3,
+      "outlet_aperture_m": 3.0e-3, "_duration_factor": 10.0, "_analyse_last_fraction": 0.1}),
+    ("cycle_J60_K_x0.1_lm20_3mm_dz_4mm", "cycle_grid",
+     {"mobility_prefactor": 60.0, "permeability_scale": 0.1, "mobility_length_m": 20e-3,
+      "outlet_aperture_m": 3.0e-3, "cell_size_m": 4e-3}),
+    ("cycle_J60_K_x0.1_lm20_3mm_dz_1mm", "cycle_grid",
+     {"mobility_prefactor": 60.0, "permeability_scale": 0.1, "mobility_length_m": 20e-3,
+      "outlet_aperture_m": 3.0e-3, "cell_size_m": 1e-3}),
 )
 
 
@@ -1235,6 +1406,13 @@ def comparison_row(name: str, sweep: str, result: TubeResult, analysis: dict) ->
         "outlet_blocked_time_s": analysis["outlet_blocked_time_s"],
         "outlet_mean_blockage_s": (analysis["outlet_blocked_time_s"] / analysis["outlet_blockages"]
                                    if analysis["outlet_blockages"] else 0.0),
+        "outlet_longest_blockage_s": analysis["outlet_longest_blockage_s"],
+        "outlet_blocked_at_end": analysis["outlet_blocked_at_end"],
+        "outlet_g_ratio_min": analysis["outlet_g_ratio_min"],
+        "outlet_g_ratio_max": analysis["outlet_g_ratio_max"],
+        "air_gradient_over_weight_max": analysis["air_gradient_over_weight_max"],
+        "air_gradient_over_weight_p99": analysis["air_gradient_over_weight_p99"],
+        "air_gradient_over_weight_exceeded_fraction": analysis["air_gradient_over_weight_exceeded_fraction"],
         "outlet_stop_depression_pa": analysis["outlet_stop_depression_pa"],
         "orifice_relaxation_time_s": analysis["orifice_relaxation_time_s"],
         "bottom_pressure_mean_pa": analysis["bottom_pressure_mean_pa"],
@@ -1242,6 +1420,7 @@ def comparison_row(name: str, sweep: str, result: TubeResult, analysis: dict) ->
         "pressure_diffusivity_m2_s": analysis["pressure_diffusivity_m2_s"],
         "q_outlet_max_m_s": prm.q_outlet_max_m_s, "q_mean_m_s": analysis["q_mean_m_s"],
         "c_mean": analysis["c_mean"], "deficit_max": analysis["deficit_max_late"],
+        "deficit_max_at_c_probe": analysis["deficit_max_at_c_probe"],
         "oscillates": analysis["oscillates"],
         "phase_locked_probes": analysis["phase_locked_probes"],
         "tube_flowing_swing": analysis["tube_flowing_swing"],
@@ -1252,6 +1431,9 @@ def comparison_row(name: str, sweep: str, result: TubeResult, analysis: dict) ->
         "decompaction_front_speed_m_s": analysis["decompaction_front_speed_m_s"],
         "blockage_front_speed_m_s": analysis["blockage_front_speed_m_s"],
         "period_s": analysis["period_s"],
+        "pressure_period_s": analysis["pressure_period_s"],
+        "band_onset_speed_m_s": analysis["band_onset_speed_m_s"],
+        "band_stop_speed_m_s": analysis["band_stop_speed_m_s"],
         "Tf_250mm_s": _tf_at(analysis, 0.25), "Tf_600mm_s": _tf_at(analysis, 0.60),
         "Tf_over_T_200mm": (ph["200mm"]["flowing_time_s"] / ph["200mm"]["period_s"]
                             if ph["200mm"]["n_flow_episodes"] else float("nan")),
@@ -1264,6 +1446,8 @@ def comparison_row(name: str, sweep: str, result: TubeResult, analysis: dict) ->
         "air_inlet_ratio": analysis["air_inlet_ratio"],
         "darcy_flux_top_mean_m_s": analysis["darcy_flux_top_mean_m_s"],
         "mean_grain_speed_m_s": analysis["mean_grain_speed_m_s"],
+        "mean_speed_while_flowing_m_s": analysis["mean_speed_while_flowing_m_s"],
+        "Tf_200mm_s": ph["200mm"]["flowing_time_s"], "Tf_700mm_s": ph["700mm"]["flowing_time_s"],
         "diffusion_length_m": analysis["diffusion_length_m"],
         "half_length_m": analysis["half_length_m"],
         "dp_dc_slope_pa": analysis["dp_dc_slope_pa"],
@@ -1273,6 +1457,7 @@ def comparison_row(name: str, sweep: str, result: TubeResult, analysis: dict) ->
         "isentropic_slope_consistent_pa": analysis["isentropic_slope_consistent_pa"],
         "isentropic_slope_paper_pa": analysis["isentropic_slope_paper_pa"],
         "wall_time_s": result.wall_time_s, "sim_time_s": float(result.time_s[-1]),
+        "analysed_from_s": float(result.time_s[0] + analysis["transient_s"]),
     }
 
 
@@ -1292,6 +1477,28 @@ def _linear_slope(x, y):
         return float("nan"), float("nan")
     k, b = np.polyfit(x[ok], y[ok], 1)
     return float(k), float(b)
+
+
+def _wave_verdict(waves: list, wide) -> str:
+    """The verdict of the wave-train row, from the measured rows (nothing hard-coded)."""
+    periods = [r["pressure_period_s"] for r in waves if math.isfinite(r["pressure_period_s"])]
+    speeds = [abs(r["band_stop_speed_m_s"]) for r in waves if math.isfinite(r["band_stop_speed_m_s"])]
+    grows = sum(1 for r in waves if r["dp_drop_200mm_pa"] < r["dp_drop_950mm_pa"])
+    whole = sum(1 for r in waves if r["oscillates"])
+    k_scales = sorted({r["K_scale"] for r in waves})
+    parts = [f"δp grows toward the top in {grows}/{len(waves)} runs"]
+    if periods:
+        parts.append(f"T = {_fmt(min(periods))}–{_fmt(max(periods))} s "
+                     f"(experiment 0.25 s: {_fmt(0.25 / max(periods))}–{_fmt(0.25 / min(periods))}× longer)")
+    parts.append("band stop fronts between adjacent probes "
+                 + (f"{_fmt(min(speeds))}–{_fmt(max(speeds))} m/s" if speeds else "not resolved (—)"))
+    parts.append(f"whole tube static between bands in {whole}/{len(waves)} runs (swing test)")
+    parts.append("only with K scaled ×" + ", ×".join(_fmt(k) for k in k_scales)
+                 + " (named: not Carman–Kozeny)")
+    if wide is not None:
+        parts.append(f"at Carman–Kozeny K the same aperture flows {_fmt(wide['flowing_fraction_450mm'])} "
+                     "of the time at 450 mm")
+    return ("partly: " if grows and periods else "no: ") + "; ".join(parts)
 
 
 def observations_table(rows: list) -> str:
@@ -1350,7 +1557,9 @@ def observations_table(rows: list) -> str:
     add("blockage front |v_bf| = 20–60 m/s, linear in q̄", "20–60 m/s",
         "whole-tube blockage fronts (coherent stops 950→200 mm): " + ", ".join(
             f"{r['case']} {_fmt(abs(r['blockage_front_speed_m_s']))}" for r in ap + ap20)
-        + " m/s (— = none)",
+        + " m/s (— = none); wave train (stop events between adjacent probes): " + ", ".join(
+            f"{r['case']} {_fmt(abs(r['band_stop_speed_m_s']))} (q̄ {_fmt(r['q_mean_m_s'])})"
+            for r in rows if r["sweep"] == "wave_train") + " m/s",
         "no: no whole-tube blockage front in the aperture sweeps"
         if not any(math.isfinite(r["blockage_front_speed_m_s"]) for r in ap + ap20)
         else ("in range" if all(20.0 <= abs(r["blockage_front_speed_m_s"]) <= 60.0 for r in ap + ap20
@@ -1373,7 +1582,10 @@ def observations_table(rows: list) -> str:
         f"T_f(250)/T_f(600) = {_fmt(tf_ratio)} (base)",
         "yes" if 0.5 <= tf_ratio <= 0.7 else "no")
     add("T_f grows with q̄, T falls with q̄ (T ≈ 0.25 s)", "T ≈ 0.25 s",
-        "T at 450 mm: " + ", ".join(f"q̄={_fmt(r['q_mean_m_s'])}: {_fmt(r['period_s'])} s" for r in ap),
+        "T at 450 mm: " + ", ".join(f"q̄={_fmt(r['q_mean_m_s'])}: {_fmt(r['period_s'])} s" for r in ap)
+        + "; wave train T from the δp spectrum: " + ", ".join(
+            f"q̄={_fmt(r['q_mean_m_s'])}: {_fmt(r['pressure_period_s'])} s"
+            for r in rows if r["sweep"] == "wave_train"),
         "no intrinsic period" if not osc else "see values")
     add("near the top T_f ≈ 10 % of T", "0.1", f"T_f/T at 200 mm {_fmt(base['Tf_over_T_200mm'])} (base)",
         "yes" if 0.05 <= base["Tf_over_T_200mm"] <= 0.2 else "no")
@@ -1390,6 +1602,13 @@ def observations_table(rows: list) -> str:
         f"{_fmt(base['pressure_diffusivity_m2_s'])} m²/s; experiment T ≈ 0.25 s gives √(D T) = "
         f"{_fmt(math.sqrt(base['pressure_diffusivity_m2_s'] * 0.25))} m",
         "— (no whole-tube period)" if not osc else "see values")
+    for r in (r for r in rows if r["sweep"] == "wave_train" and math.isfinite(r["pressure_period_s"])):
+        add(f"period against air diffusion over L/2, wave train {r['case']}", "√(D T) vs L/2",
+            f"√(D T) = {_fmt(math.sqrt(r['pressure_diffusivity_m2_s'] * r['pressure_period_s']))} m "
+            f"(D = {_fmt(r['pressure_diffusivity_m2_s'])} m²/s, T = {_fmt(r['pressure_period_s'])} s) "
+            f"vs L/2 = {_fmt(r['half_length_m'])} m",
+            "no (≪ L/2)" if math.sqrt(r["pressure_diffusivity_m2_s"] * r["pressure_period_s"])
+            < 0.5 * r["half_length_m"] else "comparable")
     add("δp–δc loop around an isentropic line", "loop, slope γp₀/(1−c̄) drawn",
         f"fitted slope at 450 mm: developed flow {_fmt(base['dp_dc_slope_pa'])} Pa, first wave "
         f"{_fmt(base['dp_dc_slope_first_wave_pa'])} Pa; consistent γp₀/(c(1−c)) "
@@ -1397,11 +1616,196 @@ def observations_table(rows: list) -> str:
         f"{_fmt(base['isentropic_slope_paper_pa'])} Pa (base)",
         "first wave: " + ("yes" if 0.3 < base["dp_dc_slope_first_wave_pa"] / base["isentropic_slope_consistent_pa"] < 3 else "no")
         + "; developed flow: " + ("yes" if 0.3 < base["dp_dc_slope_pa"] / base["isentropic_slope_consistent_pa"] < 3 else "no"))
+    # the three candidate mechanisms of a whole-tube cycle (issue 7), each with its evidence
+    hyst = sorted([r for r in rows if r["sweep"] == "hysteresis"], key=lambda r: r["outlet_restart_g_ratio"])
+    if hyst:
+        restarting = [r for r in hyst if not r["outlet_blocked_at_end"]]
+        stuck = [r for r in hyst if r["outlet_blocked_at_end"]]
+        add("(a) arch at the constriction as a hysteretic outlet: stops at g_eff ≤ 0, "
+            "restarts at g_eff/g ≥ r (r = outlet_restart_g_ratio, not from SPEC)",
+            "outlet blocked ≈ T − T_f ≈ 0.1–0.2 s, then restarts",
+            "r → longest single stop / blocked at the end: " + "; ".join(
+                f"{_fmt(r['outlet_restart_g_ratio'], '.3g')} → {_fmt(1e3 * r['outlet_longest_blockage_s'])} ms"
+                f" / {_fmt(r['outlet_blocked_at_end'])}" for r in hyst)
+            + f"; g_eff/g at the orifice while flowing {_fmt(base['outlet_g_ratio_min'])}–"
+            f"{_fmt(base['outlet_g_ratio_max'])} (base)",
+            "no: bimodal — the outlet either restarts within "
+            + _fmt(1e3 * max([r["outlet_longest_blockage_s"] for r in restarting] or [float("nan")]))
+            + " ms or never (" + (", ".join(f"r = {_fmt(r['outlet_restart_g_ratio'])}" for r in stuck) or "none")
+            + "): once blocked, the static column's pressure relaxes monotonically to p₀, so "
+            "g_eff/g → 1 and no slow restart clock exists")
+    lm = by.get("lm_20mm")
+    if lm is not None:
+        add("(b) a closure with a flowing state (ℓ_m = 20 mm, not from SPEC): the whole "
+            "column flows, then jams by the air (J closure decelerates where ∂p/∂z > ρcg)",
+            "whole column flows, then a blockage front",
+            f"flowing fraction at 450 mm {_fmt(lm['flowing_fraction_450mm'])}; swing "
+            f"{_fmt(lm['tube_flowing_swing'])}; face-frames with ∂p/∂z > ρcg "
+            f"{_fmt(100 * lm['air_gradient_over_weight_exceeded_fraction'])} % (99th pct of "
+            f"(∂p/∂z)/(ρcg) {_fmt(lm['air_gradient_over_weight_p99'])}); q̄/q_B "
+            f"{_fmt(lm['outlet_throttle'], '.3f')}",
+            ("yes" if lm["oscillates"] else
+             "no at J = " + _fmt(lm["J"]) + ", Carman–Kozeny K: the column flows continuously at "
+             "the outlet's rate; the depression it builds (δp 1st pct "
+             + _fmt(lm["dp_drop_200mm_pa"]) + " Pa at 200 mm) stays below the gradient that "
+             "would stop it (see the cycle table for lower J and K)"))
+    waves = [r for r in rows if r["sweep"] in ("wave_train", "wave_train_grid")]
+    wide = by.get("aperture_3.0mm")
+    if waves:
+        add("(c) self-excited train of flowing bands from the outlet up (wide aperture, low K)",
+            "one band per cycle, T ≈ 0.25 s, tube static between",
+            "case: T (δp spectrum) / |v_bf| between adjacent probes / T_f/T at 200 mm / δp 1st pct 950→200 mm / "
+            "swing: " + "; ".join(
+                f"{r['case']}: {_fmt(r['pressure_period_s'])} s / "
+                f"{_fmt(abs(r['band_stop_speed_m_s']))} m/s / {_fmt(r['Tf_over_T_200mm'])} / "
+                f"{_fmt(r['dp_drop_950mm_pa'], '.0f')}→{_fmt(r['dp_drop_200mm_pa'], '.0f')} Pa / "
+                f"{_fmt(r['tube_flowing_swing'])}" for r in waves)
+            + (f"; real K at δ = 3 mm: flowing fraction at 450 mm {_fmt(wide['flowing_fraction_450mm'])}, "
+               f"T {_fmt(wide['pressure_period_s'])} s" if wide is not None else ""),
+            _wave_verdict(waves, wide))
     forced = by.get("forced_0.25s")
     if forced is not None:
         add("intermittency forced by periodic air injection/suction near the outlet", "yes",
             f"forced at 0.25 s: oscillates {_fmt(forced['oscillates'])}, T at 450 mm {_fmt(forced['period_s'])} s",
             "yes" if forced["oscillates"] else "no")
+    return "\n".join(lines)
+
+
+def cycle_table(rows: list) -> str:
+    """The Markdown table of the self-sustained whole-tube cycle (the "cycle" rows) beside
+    SPEC §2's observations; empty string if the run set has no cycle rows.
+
+    Every number is computed from the rows; the parameters that are not from SPEC (K scale,
+    ℓ_m) and the J used are named in the first row.
+    """
+    cyc = [r for r in rows if r["sweep"] == "cycle"]
+    if not cyc:
+        return ""
+    grid = sorted([r for r in rows if r["sweep"] in ("cycle", "cycle_grid")
+                   and r["J"] == cyc[0]["J"] and r["K_scale"] == cyc[0]["K_scale"]
+                   and r["mobility_length_m"] == cyc[0]["mobility_length_m"]
+                   and r["aperture_m"] == cyc[0]["aperture_m"]], key=lambda r: -r["cell_size_m"])
+    variants = [r for r in rows if r["sweep"] == "cycle_variant"]
+    main = cyc[0]
+    # the aperture series of the main (J, K, ℓ_m): q̄ dependence of the fronts and the period
+    series = sorted([r for r in cyc if r["J"] == main["J"] and r["K_scale"] == main["K_scale"]
+                     and r["mobility_length_m"] == main["mobility_length_m"]],
+                    key=lambda r: r["q_mean_m_s"])
+    lines = ["| SPEC §2 observation | experiment | model: whole-tube cycle | reproduced? |",
+             "|---|---|---|---|"]
+
+    def add(obs, exp, model, verdict):
+        cells = [str(x).replace("|", "\\|") for x in (obs, exp, model, verdict)]
+        lines.append("| " + " | ".join(cells) + " |")
+
+    def name(r):
+        return (f"J = {_fmt(r['J'])}, K ×{_fmt(r['K_scale'])}, ℓ_m = {_fmt(1e3 * r['mobility_length_m'])} mm, "
+                f"δ = {_fmt(1e3 * r['aperture_m'])} mm, dz = {_fmt(1e3 * r['cell_size_m'])} mm")
+
+    every = list({r["case"]: r for r in cyc + variants + grid}.values())
+    osc = [r for r in every if r["oscillates"]]
+    add("intermittent flow arises by itself (parameters)", "yes",
+        "whole-tube cycle (swing test) in: " + "; ".join(
+            f"{name(r)} (swing {_fmt(r['tube_flowing_swing'])})" for r in osc)
+        + "; not in: " + ("; ".join(f"{name(r)} (swing {_fmt(r['tube_flowing_swing'])})"
+                                   for r in every if not r["oscillates"]) or "—")
+        + f". Outlet stops in {name(main)}: {main['outlet_blockages']} (the outlet keeps running; "
+        f"the grains above it stop), face-frames with ∂p/∂z > ρcg "
+        f"{_fmt(100 * main['air_gradient_over_weight_exceeded_fraction'])} %",
+        "yes, with named parameters: K scaled ×" + _fmt(main["K_scale"]) + " (not Carman–Kozeny), ℓ_m = "
+        + _fmt(1e3 * main["mobility_length_m"]) + " mm (not from SPEC), J = " + _fmt(main["J"])
+        + " (SPEC's adjustable J; paper 450), δ = " + _fmt(1e3 * main["aperture_m"])
+        + " mm circular-orifice equivalent (q_B = " + _fmt(main["q_outlet_max_m_s"]) + " m/s)")
+    add("deficit below c_max", "≤ 0.02–0.03 (capacitance probe)",
+        f"max c_max − c at the 450 mm probe slice {_fmt(main['deficit_max_at_c_probe'])}; anywhere "
+        f"in the tube {_fmt(main['deficit_max'])}",
+        "at the probe: " + ("yes" if main["deficit_max_at_c_probe"] <= 0.03 else "no")
+        + "; anywhere: " + ("yes" if main["deficit_max"] <= 0.03 else "no"))
+    vdf = [(r["q_mean_m_s"], abs(r["band_onset_speed_m_s"])) for r in series
+           if math.isfinite(r["band_onset_speed_m_s"])]
+    spread = ((max(v for _, v in vdf) - min(v for _, v in vdf)) / min(v for _, v in vdf)
+              if len(vdf) >= 2 else float("nan"))
+    add("decompaction front from the bottom up, |v_df| ≈ 11 m/s, independent of q̄", "11 m/s",
+        "band onsets between adjacent probes: " + ", ".join(f"q̄ {_fmt(q)}: {_fmt(v)} m/s" for q, v in vdf)
+        + f"; coherent 950→200 mm: {_fmt(abs(main['decompaction_front_speed_m_s']))} m/s",
+        ("independent of q̄ (spread " + _fmt(spread, ".2g") + "; lags resolved to ≈ 3 % by the "
+         "1 ms frames)" if math.isfinite(spread) and spread < 0.1 else "q̄ dependence " + _fmt(spread))
+        + "; speed " + (_fmt(vdf[-1][1] / 11.0) + "× the experiment's" if vdf else "—"))
+    vbf = [(r["q_mean_m_s"], abs(r["band_stop_speed_m_s"])) for r in series
+           if math.isfinite(r["band_stop_speed_m_s"])]
+    k, _ = _linear_slope([q for q, _ in vbf], [v for _, v in vbf])
+    add("blockage front from the bottom up, |v_bf| = 20–60 m/s, growing linearly with q̄", "20–60 m/s",
+        "band stops between adjacent probes: " + ", ".join(f"q̄ {_fmt(q)}: {_fmt(v)} m/s" for q, v in vbf)
+        + f"; slope d|v_bf|/dq̄ = {_fmt(k)} s⁻¹·m/m",
+        ("grows with q̄" if math.isfinite(k) and k > 0 else "does not grow with q̄")
+        + "; " + ("in range" if vbf and all(20 <= v <= 60 for _, v in vbf) else "partly below 20 m/s"
+                  if vbf and any(v < 20 for _, v in vbf) else "—"))
+    add("grains move at a few 0.1 m/s", "few 0.1 m/s",
+        f"mean speed while flowing at 450 mm {_fmt(main['mean_speed_while_flowing_m_s'])} m/s; "
+        f"v̄ = q̄/c̄ = {_fmt(main['mean_grain_speed_m_s'])} m/s",
+        "yes" if 0.05 <= main["mean_speed_while_flowing_m_s"] <= 1.0 else "no")
+    add("pressure drops while grains flow, up to ≈ 3000 Pa near the top, growing upward", "≈ 3000 Pa",
+        f"1st percentile of δp: {_fmt(main['dp_drop_950mm_pa'], '.0f')} Pa at 950 mm → "
+        f"{_fmt(main['dp_drop_200mm_pa'], '.0f')} Pa at 200 mm",
+        "growth: " + ("yes" if main["dp_drop_200mm_pa"] < main["dp_drop_950mm_pa"] else "no")
+        + f"; size: {_fmt(main['dp_drop_200mm_pa'] / -3000.0)}× the experiment's")
+    add("after blockage the pressure overshoots above p₀ and relaxes slowly", "yes",
+        f"99th percentile of δp at 200 mm {_fmt(main['dp_overshoot_200mm_pa'], '.0f')} Pa",
+        "yes" if main["dp_overshoot_200mm_pa"] > 100 else "no")
+    add("time-averaged pressure within 25 Pa of p₀", "≤ 25 Pa",
+        f"max |⟨δp⟩| over the probes {_fmt(main['dp_mean_max_abs_pa'], '.0f')} Pa",
+        "yes" if main["dp_mean_max_abs_pa"] <= 25 else "no (mean depression)")
+    ratio = main["Tf_250mm_s"] / main["Tf_600mm_s"] if main["Tf_600mm_s"] else float("nan")
+    add("T_f ≈ 40 % shorter at 250 mm than at 600 mm", "T_f(250)/T_f(600) ≈ 0.6",
+        f"T_f(250)/T_f(600) = {_fmt(ratio)}; T_f at 200/700 mm {_fmt(main['Tf_200mm_s'])}/"
+        f"{_fmt(main['Tf_700mm_s'])} s",
+        "shorter near the top: " + ("yes" if ratio < 1 else "no")
+        + ("; size yes" if 0.5 <= ratio <= 0.7 else "; size no"))
+    add("near the top T_f ≈ 10 % of T", "0.1", f"T_f/T at 200 mm {_fmt(main['Tf_over_T_200mm'])}",
+        "yes" if 0.05 <= main["Tf_over_T_200mm"] <= 0.2 else "no (longer)")
+    add("period T ≈ 0.25 s, falling with q̄", "T ≈ 0.25 s",
+        "T (flow episodes at 450 mm / δp spectrum): " + ", ".join(
+            f"q̄ {_fmt(r['q_mean_m_s'])}: {_fmt(r['period_s'])} / {_fmt(r['pressure_period_s'])} s"
+            for r in series),
+        f"T (δp spectrum) = {_fmt(main['pressure_period_s'] / 0.25)}× the experiment's; with q̄: "
+        + ("falls" if len(series) >= 2 and series[-1]["pressure_period_s"] < series[0]["pressure_period_s"]
+           else "grows (experiment: falls)"))
+    T_main = main["pressure_period_s"]
+    dl = math.sqrt(main["pressure_diffusivity_m2_s"] * T_main) if math.isfinite(T_main) else float("nan")
+    add("period against air diffusion over L/2", "√(D T) vs L/2",
+        f"√(D T) = {_fmt(dl)} m (D = {_fmt(main['pressure_diffusivity_m2_s'])} m²/s with K ×"
+        f"{_fmt(main['K_scale'])}, T = {_fmt(T_main)} s) vs L/2 = {_fmt(main['half_length_m'])} m; "
+        f"with Carman–Kozeny D ({_fmt(main['pressure_diffusivity_m2_s'] / main['K_scale'])} m²/s) "
+        f"√(D T) would be {_fmt(math.sqrt(main['pressure_diffusivity_m2_s'] / main['K_scale'] * T_main))} m",
+        "no (≪ L/2)" if dl < 0.3 * main["half_length_m"] else "comparable")
+    add("mean Darcy flux nil: ⟨Q_a/(πR²)⟩ = q̄/c̄", "ratio 1 ± 0.02",
+        f"⟨Q_a/(πR²)⟩/(q̄/c̄) = {_fmt(main['air_inlet_ratio'], '.4f')}",
+        "yes" if abs(main["air_inlet_ratio"] - 1) <= 0.02 else "no")
+    add("δp–δc loop around an isentropic line", "loop",
+        f"fitted slope at 450 mm {_fmt(main['dp_dc_slope_pa'])} Pa; γp₀/(c(1−c)) "
+        f"{_fmt(main['isentropic_slope_consistent_pa'])} Pa",
+        "near the line" if 0.3 < main["dp_dc_slope_pa"] / main["isentropic_slope_consistent_pa"] < 3 else "off the line")
+    for late in (r for r in rows if r["sweep"] == "cycle_late"):
+        add("the cycle persists (statistically steady state)", "yes",
+            f"{late['case']} (t = {_fmt(late['analysed_from_s'])}–{_fmt(late['sim_time_s'])} s) against "
+            f"{main['case']} (first seconds): swing {_fmt(late['tube_flowing_swing'])} vs "
+            f"{_fmt(main['tube_flowing_swing'])}, T (δp spectrum) {_fmt(late['pressure_period_s'])} vs "
+            f"{_fmt(main['pressure_period_s'])} s, q̄ {_fmt(late['q_mean_m_s'])} vs {_fmt(main['q_mean_m_s'])} m/s, "
+            f"max |⟨δp⟩| {_fmt(late['dp_mean_max_abs_pa'], '.0f')} vs {_fmt(main['dp_mean_max_abs_pa'], '.0f')} Pa, "
+            f"c̄ {_fmt(late['c_mean'], '.4f')} vs {_fmt(main['c_mean'], '.4f')}; (L/2)²/D = "
+            f"{_fmt(late['half_length_m'] ** 2 / late['pressure_diffusivity_m2_s'])} s",
+            "yes" if late["oscillates"] else
+            "no: a transient of the first seconds — as the mean depression relaxes (over ≈ (L/2)²/D) "
+            "and the column decompacts, it becomes a train of several bands at once")
+    if len(grid) >= 2:
+        add("mesh: the cycle under dz refinement", "—",
+            "; ".join(f"dz {_fmt(1e3 * r['cell_size_m'])} mm: T (δp spectrum) {_fmt(r['pressure_period_s'])} s, v_df "
+                      f"{_fmt(abs(r['band_onset_speed_m_s']))}, v_bf {_fmt(abs(r['band_stop_speed_m_s']))} m/s, "
+                      f"T_f/T(200) {_fmt(r['Tf_over_T_200mm'])}, oscillates {_fmt(r['oscillates'])}" for r in grid),
+            "period change " + ", ".join(
+                f"{_fmt(1e3 * a['cell_size_m'])}→{_fmt(1e3 * b['cell_size_m'])} mm "
+                f"{_fmt(100 * (b['pressure_period_s'] / a['pressure_period_s'] - 1), '.2g')} %"
+                for a, b in zip(grid[:-1], grid[1:])))
     return "\n".join(lines)
 
 
@@ -1425,6 +1829,11 @@ def cases_table(rows: list) -> str:
             ("v_df first", "first_front_speed_m_s", ".3g"),
             ("v_df cyc", "decompaction_front_speed_m_s", ".3g"),
             ("v_bf cyc", "blockage_front_speed_m_s", ".3g"), ("T s", "period_s", ".3g"),
+            ("T(δp) s", "pressure_period_s", ".3g"),
+            ("band v_df", "band_onset_speed_m_s", ".3g"), ("band v_bf", "band_stop_speed_m_s", ".3g"),
+            ("longest stop s", "outlet_longest_blockage_s", ".3g"),
+            ("blocked at end", "outlet_blocked_at_end", None),
+            ("∂p/∂z>ρcg", "air_gradient_over_weight_exceeded_fraction", ".2%"),
             ("δp₁ 200", "dp_first_wave_200mm_pa", ".4g"), ("δp₁ 950", "dp_first_wave_950mm_pa", ".4g"),
             ("max abs ⟨δp⟩", "dp_mean_max_abs_pa", ".3g"), ("Q_a ratio", "air_inlet_ratio", ".4f"),
             ("wall s", "wall_time_s", ".3g")]

@@ -5,8 +5,10 @@ One run: ``granpipe continuum tube --duration 3 --out DIR`` writes ``tube.npz`` 
 validation/tube_figures.py. ``--compare`` runs the fixed set of cases of
 ``continuum.tube.COMPARISON_CASES`` (the other options set the base case; each case changes
 its own fields) and writes ``comparison.md`` (the table beside SPEC §2),
-``comparison_cases.csv``, the figures and ``report.html`` (self-contained, figures embedded).
-``--scan`` runs the J × K × δ × ℓ_m grid of ``SCAN_GRID`` and writes ``scan.md``/``scan.csv``. ``--json`` prints one JSON object to stdout; progress goes to stderr.
+``comparison_cases.csv``, the figures and ``report.html`` (self-contained, figures embedded);
+the markdown holds two tables beside SPEC §2: the paper's parameters (with the candidate
+mechanisms (a)–(c) of a whole-tube cycle) and the self-sustained cycle ("cycle" cases).
+``--scan`` runs the J × K × δ × ℓ_m × restart-threshold grid of ``SCAN_GRID`` and writes ``scan.md``/``scan.csv``. ``--json`` prints one JSON object to stdout; progress goes to stderr.
 
 Only argparse/stdlib are imported at import time; numerics load inside the handler.
 """
@@ -61,11 +63,14 @@ def register(group) -> None:
     p.add_argument("--forcing-amplitude", type=float, default=0.0,
                    help="periodic air injection/suction near the outlet, m/s at p₀")
     p.add_argument("--forcing-period", type=float, default=0.25, help="forcing period, s")
+    p.add_argument("--transient", type=float, default=None,
+                   help="start of the analysed window after the outlet opens, s (default: a "
+                        "third of the run, at most 1 s); e.g. the last 3 s of a long run")
     p.add_argument("--compare", action="store_true",
                    help="run the comparison case set (the other options set the base case; "
                         "each case changes its own fields) and write the SPEC §2 table")
     p.add_argument("--scan", action="store_true",
-                   help="run the J × K × δ × ℓ_m grid of SCAN_GRID (other options set the base "
+                   help="run the J × K × δ × ℓ_m × arch-restart grid of SCAN_GRID (other options set the base "
                         "case) and write scan.md / scan.csv: where does the tube oscillate?")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     p.add_argument("--json", action="store_true", help="print one JSON object to stdout")
@@ -123,6 +128,8 @@ def _handle(args) -> int:
     from continuum.validate import require_range
     require_range("duration", args.duration, 0.0, 1e4, lo_open=True)
     require_range("frame_interval", args.frame_interval, 1e-6, args.duration)
+    if args.transient is not None:
+        require_range("transient", args.transient, 0.0, args.duration, hi_open=True)
     params = _params_from_args(args)       # validates every option before any run
     if args.out:
         os.makedirs(args.out, exist_ok=True)
@@ -133,7 +140,7 @@ def _handle(args) -> int:
     from continuum.tube import analyse_tube, run_tube
     result = run_tube(params, args.duration, args.frame_interval,
                       progress=_Progress("tube"))
-    analysis = analyse_tube(result)
+    analysis = analyse_tube(result, transient_s=args.transient)
     summary = {"run": result.to_dict(), "analysis": analysis}
     figures = []
     if args.out:
@@ -155,13 +162,15 @@ def _handle(args) -> int:
 
 
 # cases of the comparison whose full figure set goes into the report
-FIGURE_CASES = ("base", "orifice_area_0.01", "restart_0.5", "J_100_K_x10_aperture_1.25mm", "lm_20mm",
-                "forced_0.25s", "beverloo")
+FIGURE_CASES = ("base", "orifice_area_0.01", "restart_0.5", "restart_1.15",
+                "J_100_K_x10_aperture_1.25mm", "lm_20mm", "forced_0.25s", "beverloo",
+                "waves_K_x0.1_aperture_3mm", "cycle_J60_K_x0.1_lm20_3mm")
 
 
 # the spatio-temporal diagrams are ≈ 1.7 MB each (cell-scale texture compresses badly), so
 # the HTML embeds them only for these cases; the PNG files are written for every figure case
-REPORT_SPATIOTEMPORAL = ("base", "J_100_K_x10_aperture_1.25mm", "lm_20mm")
+REPORT_SPATIOTEMPORAL = ("base", "J_100_K_x10_aperture_1.25mm", "lm_20mm",
+                         "waves_K_x0.1_aperture_3mm", "cycle_J60_K_x0.1_lm20_3mm")
 
 
 def _report_figures(name, pngs):
@@ -170,31 +179,48 @@ def _report_figures(name, pngs):
 
 def _compare(args, base_params) -> int:
     from continuum.tube import (COMPARISON_CASES, analyse_tube, cases_table, comparison_row,
-                                observations_table, run_tube)
+                                cycle_table, observations_table, run_tube)
     rows = []
     figures = {}
     for k, (name, sweep, changes) in enumerate(COMPARISON_CASES):
         changes = dict(changes)
-        if sweep not in ("grid", "grid_lm20"):        # the grid cases set their own cell
+        if sweep not in ("grid", "grid_lm20", "wave_train_grid", "cycle_grid"):        # the grid cases set their own cell
             changes.setdefault("cell_size_m", base_params.cell_size_m)
+        # run options of a case (a longer run analysed over its end), not TubeParams fields
+        duration = args.duration * changes.pop("_duration_factor", 1.0)
+        last = changes.pop("_analyse_last_fraction", None)
+        transient = args.transient if last is None else duration * (1.0 - last)
         params = base_params.replace(**changes)
-        result = run_tube(params, args.duration, args.frame_interval,
+        result = run_tube(params, duration, args.frame_interval,
                           progress=_Progress(f"[{k + 1}/{len(COMPARISON_CASES)}] {name:<24}"))
-        analysis = analyse_tube(result)
+        analysis = analyse_tube(result, transient_s=transient)
         rows.append(comparison_row(name, sweep, result, analysis))
         if args.out and not args.no_figures and name in FIGURE_CASES:
             from validation.tube_figures import write_all_figures
             figures[name] = write_all_figures(result, analysis, args.out, prefix=f"tube_{name}")
     intro = (f"Runs of {args.duration:g} s simulated, frames every {args.frame_interval * 1e3:g} ms; "
-             "cycle statistics after the first third (≤ 1 s). Nothing fitted. Outlet: the air "
+             + ("cycle statistics after the first third (≤ 1 s). " if args.transient is None
+                else f"cycle statistics after t = {args.transient:g} s. ")
+             + "Nothing fitted. Outlet: the air "
              "law q_out = q_B (c/c_max) √(max(0, g_eff/g)), g_eff = g + φ(p_bottom − p₀)/(ρ c ℓ_o), "
              "ℓ_o = δ (a physical choice, swept ×0.5, ×2), orifice area (δ/2R)² (swept), no "
              "restart threshold unless named; 'beverloo' rows use the pressure-blind law. "
              "Parameters not from SPEC: ℓ_m (0 = the paper's local closure), ℓ_o, the orifice "
-             "area, the restart threshold.")
+             "area, the restart threshold (arch hysteresis, candidate (a)); the 'waves' rows "
+             "scale the Carman–Kozeny K by ×0.1–0.3 (named scaling, candidate (c)).")
+    cycle_md = cycle_table(rows)
+    cycle_intro = ("The 'cycle' rows: the whole-tube intermittent cycle the model produces by "
+                   "itself (no forcing, no outlet hysteresis) with a lower J, a scaled K and ℓ_m, "
+                   "all named; the first cycle case is the one described, over the same window "
+                   "as every case; the 'late' case is the same run 10× longer, analysed over "
+                   "its last tenth (does the cycle persist?).")
     md = ("# Full-tube model against SPEC §2\n\n" + intro + "\n\n"
-          + observations_table(rows) + "\n\n## Cases\n\n" + cases_table(rows) + "\n")
-    out = {"rows": rows, "observations_markdown": observations_table(rows)}
+          + observations_table(rows)
+          + (("\n\n## The whole-tube cycle against SPEC §2\n\n" + cycle_intro + "\n\n" + cycle_md)
+             if cycle_md else "")
+          + "\n\n## Cases\n\n" + cases_table(rows) + "\n")
+    out = {"rows": rows, "observations_markdown": observations_table(rows),
+           "cycle_markdown": cycle_md}
     if args.out:
         _write_text(os.path.join(args.out, "comparison.md"), md)
         import csv
@@ -206,9 +232,11 @@ def _compare(args, base_params) -> int:
             w.writerow(r)
         _write_text(os.path.join(args.out, "comparison_cases.csv"), buf.getvalue())
         if not args.no_figures:
-            from validation.tube_figures import plot_sweep, write_comparison_html
+            from validation.tube_figures import plot_mechanisms, plot_sweep, write_comparison_html
             sweep_png = plot_sweep(rows, os.path.join(args.out, "tube_sweep.png"))
-            sections = [("Against SPEC §2", "", observations_table(rows), [sweep_png]),
+            mech_png = plot_mechanisms(rows, os.path.join(args.out, "tube_mechanisms.png"))
+            sections = [("Against SPEC §2", "", observations_table(rows), [sweep_png, mech_png]),
+                        ("The whole-tube cycle against SPEC §2", cycle_intro, cycle_md or None, []),
                         ("Cases", "", cases_table(rows), [])]
             scan_md = os.path.join(args.out, "scan.md")
             if os.path.exists(scan_md):            # from an earlier --scan into the same DIR
@@ -229,8 +257,12 @@ def _compare(args, base_params) -> int:
 
 
 # The scan of --scan: every combination (J, K scale, aperture δ in m, ℓ_m in m).
-SCAN_GRID = {"mobility_prefactor": (100.0, 450.0, 1000.0), "permeability_scale": (0.1, 1.0, 10.0),
-             "outlet_aperture_m": (1.25e-3, 2.0e-3), "mobility_length_m": (0.0, 0.02)}
+# outlet_restart_g_ratio is the arch hysteresis (candidate mechanism (a) of issue 7): 0 (none)
+# and 1.1, just below the value above which a blocked outlet never restarts at the base case.
+SCAN_GRID = {"mobility_prefactor": (30.0, 60.0, 100.0, 450.0, 1000.0),
+             "permeability_scale": (0.1, 1.0, 10.0),
+             "outlet_aperture_m": (1.25e-3, 2.0e-3, 3.0e-3), "mobility_length_m": (0.0, 0.02),
+             "outlet_restart_g_ratio": (0.0, 1.1)}
 
 
 def _scan(args, base_params) -> int:
@@ -245,7 +277,7 @@ def _scan(args, base_params) -> int:
         params = base_params.replace(**dict(zip(keys, values)))
         result = run_tube(params, args.duration, args.frame_interval,
                           progress=_Progress(f"[{k + 1}/{len(combos)}] scan"))
-        a = analyse_tube(result)
+        a = analyse_tube(result, transient_s=args.transient)
         stops = a["outlet_blockages"]
         rows.append({**dict(zip(keys, values)), "outlet_law": params.outlet_law,
                      "q_mean_m_s": a["q_mean_m_s"], "outlet_throttle": a["outlet_throttle"],
@@ -253,17 +285,31 @@ def _scan(args, base_params) -> int:
                      "tube_flowing_swing": a["tube_flowing_swing"], "period_s": a["period_s"],
                      "outlet_stops": stops,
                      "outlet_mean_stop_s": a["outlet_blocked_time_s"] / stops if stops else 0.0,
+                     "outlet_longest_stop_s": a["outlet_longest_blockage_s"],
+                     "outlet_blocked_at_end": a["outlet_blocked_at_end"],
+                     "stop_and_go": a["stop_and_go_at_mid_heights"],
+                     "pressure_period_s": a["pressure_period_s"],
+                     "stop_event_lag_speed_m_s": a["stop_event_lag_speed_m_s"],
+                     "dp_drop_200mm_pa": a["per_height"]["200mm"]["pressure_drop_pa"],
+                     "dp_drop_950mm_pa": a["per_height"]["950mm"]["pressure_drop_pa"],
                      "flowing_fraction_450mm": a["per_height"]["450mm"]["flowing_fraction"]})
-    head = ["J", "K×", "δ mm", "ℓ_m mm", "q̄/q_B", "osc", "phase-locked", "swing", "T s",
-            "outlet stops", "mean stop ms", "flow frac 450"]
+    head = ["J", "K×", "δ mm", "ℓ_m mm", "restart g/g", "q̄/q_B", "osc", "phase-locked",
+            "stop-and-go", "swing", "T s", "T(δp) s", "stop lag speed m/s", "δp₁% 950/200 Pa",
+            "outlet stops", "mean stop ms", "longest stop ms", "blocked at end", "flow frac 450"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
         lines.append("| " + " | ".join([
             f"{r['mobility_prefactor']:g}", f"{r['permeability_scale']:g}",
             f"{r['outlet_aperture_m'] * 1e3:g}", f"{r['mobility_length_m'] * 1e3:g}",
+            f"{r['outlet_restart_g_ratio']:g}",
             f"{r['outlet_throttle']:.3f}", "yes" if r["oscillates"] else "no",
-            "yes" if r["phase_locked_probes"] else "no", f"{r['tube_flowing_swing']:.2f}",
-            f"{r['period_s']:.3g}", str(r["outlet_stops"]), f"{1e3 * r['outlet_mean_stop_s']:.3g}",
+            "yes" if r["phase_locked_probes"] else "no", "yes" if r["stop_and_go"] else "no",
+            f"{r['tube_flowing_swing']:.2f}",
+            f"{r['period_s']:.3g}", f"{r['pressure_period_s']:.3g}",
+            f"{r['stop_event_lag_speed_m_s']:.3g}",
+            f"{r['dp_drop_950mm_pa']:.0f}/{r['dp_drop_200mm_pa']:.0f}",
+            str(r["outlet_stops"]), f"{1e3 * r['outlet_mean_stop_s']:.3g}",
+            f"{1e3 * r['outlet_longest_stop_s']:.3g}", "yes" if r["outlet_blocked_at_end"] else "no",
             f"{r['flowing_fraction_450mm']:.2f}"]) + " |")
     md = (f"# Full-tube scan: where does it oscillate? (outlet law '{base_params.outlet_law}', "
           f"{args.duration:g} s per run)\n\n" + "\n".join(lines) + "\n")

@@ -20,7 +20,7 @@ import numpy as np  # noqa: E402
 
 __all__ = ["plot_spatiotemporal", "plot_probe_traces", "plot_front_and_heights",
            "plot_dp_dc_loop", "plot_darcy_flux", "plot_outlet", "write_all_figures",
-           "plot_sweep", "write_comparison_html"]
+           "plot_sweep", "plot_mechanisms", "write_comparison_html"]
 
 
 def _save(fig, path) -> Path:
@@ -236,6 +236,57 @@ def plot_sweep(rows, path) -> Path:
     axes[2].set_ylabel("period T at 450 mm (s)")
     for ax in axes:
         ax.set_xlabel("q̄ (m/s)")
+        ax.legend(fontsize=7)
+    return _save(fig, path)
+
+
+def plot_mechanisms(rows, path) -> Path:
+    """The candidate mechanisms of a whole-tube cycle over the comparison rows (issue 7):
+    (a) longest single outlet stop against the arch restart threshold r (log scale; blocked
+    at the end of the run marked), (b)/(c) period from the δp spectrum and pressure drop at
+    950 and 200 mm for the ℓ_m, wave-train and cycle cases against the experiment."""
+    # rows may come back from JSON, where NaN was written as null
+    rows = [{k: (float("nan") if v is None else v) for k, v in r.items()} for r in rows]
+    fig, axes = plt.subplots(1, 3, figsize=(14, 4.2), constrained_layout=True)
+    hyst = sorted([r for r in rows if r.get("sweep") == "hysteresis"],
+                  key=lambda r: r["outlet_restart_g_ratio"])
+    base = next((r for r in rows if r.get("case") == "base"), None)
+    if base is not None:
+        hyst = [base] + hyst
+    if hyst:
+        rr = [r["outlet_restart_g_ratio"] for r in hyst]
+        hold = [max(r["outlet_longest_blockage_s"], 1e-7) for r in hyst]
+        axes[0].semilogy(rr, hold, "o-", label="longest single stop")
+        stuck = [(x, h) for x, h, r in zip(rr, hold, hyst) if r["outlet_blocked_at_end"]]
+        if stuck:
+            axes[0].semilogy(*zip(*stuck), "rx", ms=10, label="blocked at the end of the run")
+        axes[0].axhline(1.25 / 40.0, color="k", ls=":", lw=0.7, label="L/|v_bf| (40 m/s)")
+        axes[0].axhspan(0.1, 0.2, color="0.9", label="experiment T − T_f")
+    axes[0].set_xlabel("arch restart threshold r = g_eff/g")
+    axes[0].set_ylabel("hold time (s)")
+    axes[0].set_title("(a) hysteretic outlet", fontsize=9)
+    sel = [r for r in rows if r.get("sweep") in ("wave_train", "wave_train_grid", "cycle",
+                                                 "cycle_variant", "cycle_grid")
+           or r.get("case") in ("base", "lm_20mm", "aperture_3.0mm")]
+    names = [r["case"].replace("waves_", "w_").replace("_aperture", "") for r in sel]
+    x = np.arange(len(sel))
+    # whole-tube cycles (swing test of analyse_tube) in red; elsewhere the spectral peak is
+    # that of a wave train or of noise
+    axes[1].bar(x, [r["pressure_period_s"] for r in sel],
+                color=["C3" if r.get("oscillates") else "C1" for r in sel])
+    axes[1].plot([], [], "s", color="C3", label="whole-tube cycle")
+    axes[1].axhline(0.25, color="k", ls=":", lw=0.7, label="experiment ≈ 0.25 s")
+    axes[1].set_ylabel("period from the δp spectrum at 450 mm (s)")
+    axes[1].set_title("(b, c) period", fontsize=9)
+    axes[2].plot(x, [r["dp_drop_950mm_pa"] for r in sel], "o", label="950 mm")
+    axes[2].plot(x, [r["dp_drop_200mm_pa"] for r in sel], "s", label="200 mm")
+    axes[2].axhline(-3000.0, color="k", ls=":", lw=0.7, label="experiment ≈ −3000 Pa (top)")
+    axes[2].set_ylabel("δp, 1st percentile after the transient (Pa)")
+    axes[2].set_title("(b, c) pressure drop toward the top", fontsize=9)
+    for ax in axes[1:]:
+        ax.set_xticks(x)
+        ax.set_xticklabels(names, rotation=60, ha="right", fontsize=7)
+    for ax in axes:
         ax.legend(fontsize=7)
     return _save(fig, path)
 

@@ -3,6 +3,7 @@ import argparse
 import json
 
 import numpy as np
+import pytest
 
 from continuum import tube_cli
 
@@ -49,3 +50,29 @@ def test_tube_cli_through_granpipe_entry_point_and_bad_input(tmp_path, capsys):
     status = main(["continuum", "tube", "--orifice-area", "2", "--duration", "0.01"])
     assert status == 2
     assert "outlet_area_fraction" in capsys.readouterr().err
+
+
+def test_tube_compare_writes_the_mechanism_rows_of_the_table(tmp_path, capsys):
+    # the whole case set on a short tube for a short time: checks the table machinery
+    # (every case runs, every row of the SPEC §2 table and of the candidate mechanisms is
+    # written from the measured rows), not the physics of a 0.3 m tube
+    out = tmp_path / "cmp"
+    args = _tube_parser().parse_args(["tube", "--compare", "--length", "0.3", "--duration", "0.08",
+                                      "--frame-interval", "0.002", "--no-figures", "--json",
+                                      "--out", str(out)])
+    assert args.handler(args) == 0
+    summary = json.loads(capsys.readouterr().out)
+    from continuum.tube import COMPARISON_CASES
+    assert [r["case"] for r in summary["rows"]] == [c[0] for c in COMPARISON_CASES]
+    late = next(r for r in summary["rows"] if r["sweep"] == "cycle_late")
+    assert late["sim_time_s"] == pytest.approx(0.8)           # 10 × --duration
+    assert late["analysed_from_s"] == pytest.approx(0.72)     # its last tenth
+    md = (out / "comparison.md").read_text(encoding="utf-8")
+    for key in ("(a) arch at the constriction", "(b) a closure with a flowing state",
+                "(c) self-excited train", "mean Darcy flux nil", "T(δp) s", "longest stop s",
+                "## The whole-tube cycle against SPEC §2", "mesh: the cycle under dz refinement",
+                "the cycle persists"):
+        assert key in md, key
+    from validation.tube_figures import plot_mechanisms
+    png = plot_mechanisms(summary["rows"], tmp_path / "mech.png")
+    assert png.stat().st_size > 0
