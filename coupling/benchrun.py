@@ -76,11 +76,15 @@ def bench_child(cfg_mapping, run_dir, air_mapping):
     from dem.run import run_section_inprocess
 
     cfg = config_from_mapping(cfg_mapping)
-    hooks = [PeakMemory()]
+    hooks = []
     if air_mapping == "fixes_only":
         hooks.append(FixesOnly())
     elif air_mapping is not None:
         hook = AirCoupling(AirParams.from_mapping(air_mapping), cfg, record=True)
         hook.track_total_force = False     # a diagnostic, not part of the coupling
         hooks.append(hook)
+    # last, so its clock starts after the other hooks' start(): the air hook's one-time set-up
+    # (loading its numba kernels from the cache costs ≈ 1 s of CPU per process) is not a
+    # per-step cost; the "incl. start-up" wall time printed by the benchmark keeps it
+    hooks.append(PeakMemory())
     return run_section_inprocess(cfg, run_dir, hooks=hooks)

@@ -640,14 +640,26 @@ class _Display:
             self.stream.flush()
 
 
-def _open_client(scheduler: str | None, workers: int | None):
+def _open_client(scheduler: str | None, workers: int | None, core_slots: bool = False):
+    """A client on ``scheduler``, or on a LocalCluster sized to the machine.
+
+    ``core_slots`` (a batch with MPI runs): one worker process with one thread per core that
+    advertises the Dask resource ``cores`` = number of cores, so a run on N ranks, submitted
+    with ``resources={"cores": N}``, takes N of them and serial runs take one each — the
+    machine is never oversubscribed. (Each run's engine is still its own process, so a crash
+    stays that run's.) Without MPI runs: one single-threaded worker process per core.
+    """
     from distributed import Client, LocalCluster
 
     if scheduler:
         return Client(scheduler), None
     n = int(workers or os.cpu_count() or 1)
-    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                           dashboard_address=None, silence_logs=40)
+    if core_slots:
+        cluster = LocalCluster(n_workers=1, threads_per_worker=n, processes=True,
+                               resources={"cores": n}, dashboard_address=None, silence_logs=40)
+    else:
+        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                               dashboard_address=None, silence_logs=40)
     return Client(cluster), cluster
 
 
@@ -662,7 +674,10 @@ def run_batch(sweep: Sweep, out_dir, *, scheduler: str | None = None, workers: i
     scheduler : str or None
         Address of a running Dask scheduler (``tcp://host:8786``); None → a LocalCluster.
     workers : int or None
-        LocalCluster workers (default: number of cores). Ignored with ``scheduler``.
+        LocalCluster workers (default: number of cores). Ignored with ``scheduler``. With
+        MPI runs (``run.np`` > 1) in the batch, every run asks for ``np`` units of the Dask
+        resource ``cores`` (:func:`_open_client`); workers of an external scheduler must then
+        advertise it (``dask worker ADDRESS --resources cores=N``).
     retry_failed : bool
         Recompute runs whose status is ``failed``.
     stream : file or None
@@ -692,11 +707,18 @@ def run_batch(sweep: Sweep, out_dir, *, scheduler: str | None = None, workers: i
                      f"{len(skipped_failed)} failed run(s) skipped"
                      f"{' (use --retry-failed)' if skipped_failed else ''}\n")
     done, failed = len(skipped_done), len(skipped_failed)
+    mpi = any(r.np > 1 for r in todo)
+    if mpi and scheduler is None and client is None:
+        n_cores = int(workers or os.cpu_count() or 1)
+        widest = max(todo, key=lambda r: r.np)
+        if widest.np > n_cores:
+            raise ParameterError(f"runs[{widest.index}].run.np", widest.np,
+                                 f"at most the {n_cores} cores of this LocalCluster")
     if todo:
         own = client is None
         cluster = None
         if own:
-            client, cluster = _open_client(scheduler, workers)
+            client, cluster = _open_client(scheduler, workers, core_slots=mpi)
         try:
             from distributed import as_completed
             n_workers = max(1, len(client.scheduler_info().get("workers", {})))
@@ -707,7 +729,7 @@ def run_batch(sweep: Sweep, out_dir, *, scheduler: str | None = None, workers: i
                                     # unique per submission: a scheduler must never hand back an
                                     # older batch's result for the same run
                                     key=f"granpipe-run-{r.config_hash}-{uuid.uuid4().hex[:8]}",
-                                    pure=False)
+                                    pure=False, resources={"cores": r.np} if mpi else None)
                 futures[fut] = r
             pending = set(futures)
             run_walls, first_seen = [], {}

@@ -168,3 +168,11 @@ def test_cli_dry_run_lists_runs_and_bad_sweep_is_one_line_error(tmp_path, capsys
     sweep.write_text('[grid]\n"geometry.aperture_m" = [5e-3]\n')
     assert main(["batch", str(sweep), "--out", str(tmp_path / "out")]) == 2
     assert "geometry.aperture_m" in capsys.readouterr().err
+
+
+def test_mpi_run_wider_than_the_local_cluster_is_refused_before_anything_runs(tmp_path):
+    from validation.batch import run_batch
+    sw = sweep_from_mapping({"base": BASE, "runs": [{"run.np": 1}, {"run.np": 3}]})
+    with pytest.raises(ParameterError, match=r"runs\[1\]\.run\.np"):
+        run_batch(sw, tmp_path / "b", workers=2)
+    assert not any((tmp_path / "b").glob("run-*"))          # no run was started
