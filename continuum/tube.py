@@ -1528,7 +1528,10 @@ def observations_table(rows: list) -> str:
         f"phase-locked between the probes (flowing fraction of the tube constant) in: "
         f"{', '.join(locked) or 'no case'}; stop-and-go at 450/700 mm "
         f"in: {', '.join(stopgo) or 'no case'}; base flowing fraction at 450 mm "
-        f"{_fmt(base['flowing_fraction_450mm'])}", "yes" if osc else "no")
+        f"{_fmt(base['flowing_fraction_450mm'])}",
+        ("no" if not osc else
+         "yes, transiently (first seconds; see the cycle table's persistence row)"
+         if any(r["sweep"] == "cycle_late" and not r["oscillates"] for r in rows) else "yes"))
     add("outlet blocks and restarts by itself (ticking hourglass: air depression at the orifice)",
         "blockage starts at the outlet",
         "air law, outlet stops / time blocked / q̄/q_B: " + "; ".join(

@@ -20,8 +20,9 @@ With the per-bin ∂p/∂z the mean of its two face gradients, the column sum te
 Per bead, downward positive: f_i = A_i − B_i v_i with
     A_i = Σ_j V_ij (−G_j + β_j v̄_j) / c_j,    B_i = Σ_j V_ij β_j / c_j,
 (c_j floored at ``c_floor`` in nearly empty bins, where the exact sum is then given up; the
-gradient there is ≈ 0). In LIGGGHTS (z up) F_z = −A_i − B_i v_z: the per-atom fields hold
-a_up = −A_i and b = B_i and ``fix addforce`` evaluates ``f_a − f_b·vz`` every step.
+gradient there is ≈ 0). In LIGGGHTS (z up) F_z = −A_i − B_i v_z: the per-atom fields of
+``fix couple/cfd/force/implicit`` hold the explicit force a_up = −A_i (``dragforce``, z) and the
+drag coefficient b = B_i (``Ksl``), and LIGGGHTS adds a_up − b·v every step (coupling/hook.py).
 
 Coupling-interval criterion (checkCouplingInterval-style): the drag relaxation time of a bead is
 τ = m_i / B_i = ρ c / β; the refresh interval N Δt must be ≪ τ (and Δt itself < τ for the

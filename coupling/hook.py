@@ -114,7 +114,7 @@ class AirCoupling:
         self.column = None
         self.recorder = None
         self.outlet_open_time_s = math.nan
-        self.outlet_close_time_s = math.nan     # the blocked stage (plug back), if any
+        self.outlet_close_time_s = math.nan     # the blocked stage (an arch closes the outlet), if any
         self.last_time_s = None
         self.n_refresh = 0
         self.last_total_force_up_n = 0.0
