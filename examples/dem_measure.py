@@ -146,10 +146,19 @@ def stiffness(args):
         tr = s["front"]
         speed, info = front_speed_from_displacements(tr["time_s"], tr["mean_displacement_m"],
                                                      tr["depth_m"], s["outlet_open_time_s"])
-        rows.append({"youngs_modulus_pa": e, "front_speed_m_s": speed, "n_beads": s["settled"]["n_beads"],
-                     "dt_s": s["dt_s"], "threshold_m": info["threshold_m"]})
-        print(f"E = {e:.0e} Pa: decompaction front {speed:.2f} m/s without air "
-              f"({s['settled']['n_beads']} beads, dt = {s['dt_s']:.3g} s)", flush=True)
+        # the front is not one speed on a long section: fast near the outlet, slower where
+        # the wall friction holds the column — fit the lower and upper halves apart as well
+        lower, _ = front_speed_from_displacements(tr["time_s"], tr["mean_displacement_m"], tr["depth_m"],
+                                                  s["outlet_open_time_s"], fit_range=(0.6, 0.98))
+        upper, _ = front_speed_from_displacements(tr["time_s"], tr["mean_displacement_m"], tr["depth_m"],
+                                                  s["outlet_open_time_s"], fit_range=(0.15, 0.55))
+        rows.append({"youngs_modulus_pa": e, "front_speed_m_s": speed, "lower_40pc_m_s": lower,
+                     "upper_40pc_m_s": upper, "n_beads": s["settled"]["n_beads"],
+                     "dt_s": s["dt_s"], "threshold_m": info["threshold_m"],
+                     "arrival_s": info["arrival_s"], "depth_m": tr["depth_m"]})
+        print(f"E = {e:.0e} Pa: decompaction front {speed:.2f} m/s without air over 15–85 % of "
+              f"the column (lowest 40 %: {lower:.2f} m/s, upper: {upper:.2f} m/s; "
+              f"{s['settled']['n_beads']} beads, dt = {s['dt_s']:.3g} s)", flush=True)
     if len(rows) >= 2 and all(math.isfinite(r["front_speed_m_s"]) for r in rows[:2]):
         a, b = rows[0], rows[1]
         ratio = b["front_speed_m_s"] / a["front_speed_m_s"]
@@ -157,7 +166,7 @@ def stiffness(args):
               f"(Hertz contacts: wave speed ∝ E^(1/3) at fixed load → "
               f"{(b['youngs_modulus_pa'] / a['youngs_modulus_pa']) ** (1 / 3):.3f}; "
               f"linear springs ∝ E^(1/2) → {(b['youngs_modulus_pa'] / a['youngs_modulus_pa']) ** 0.5:.3f})")
-    (Path(args.out) / "stiffness.json").write_text(json.dumps(rows, indent=2))
+    (Path(args.out) / "stiffness.json").write_text(json.dumps(rows, indent=2, default=float))
     return 0
 
 
