@@ -341,14 +341,15 @@ def build_deck(cfg: SectionConfig, mesh_dir: str = ".") -> Deck:
     # and spin, and taken out of the integrator — so they hold the column like a jammed arch
     # of the same beads would (LIGGGHTS-NOTES: one mesh wall only, and a plug mesh put back
     # under moving beads would overlap them). Beads already below it fall out as they would.
-    d_max = 2.0 * m.max_radius_m
-    close_ = [f"region arch_zone cylinder z 0.0 0.0 {g.tube_radius_m:.10g} "
-              f"{-0.5 * d_max:.10g} {2.0 * d_max:.10g} units box",
+    arch_zone = (g.tube_radius_m, -0.5 * d_max, 2.0 * d_max)      # radius, z_lo, z_hi
+    close_ = [f"region arch_zone cylinder z 0.0 0.0 {arch_zone[0]:.10g} "
+              f"{arch_zone[1]:.10g} {arch_zone[2]:.10g} units box",
               "group arch region arch_zone",
               "group mobile subtract all arch",
               "velocity arch set 0.0 0.0 0.0 units box",
               # (LIGGGHTS' `set` has no omega: dem/run.py zeroes the arch's spins through the
-              # engine's omega view, with the same zone, Deck.arch_zone)
+              # engine's omega view, with the same zone, Deck.arch_zone; the file deck keeps
+              # the spins the arch's beads had, which their still contacts then slide at)
               "unfix integr",
               "fix integr mobile nve/sphere"]
     # After settling the box top comes down from the loose fill's top to the column plus
@@ -377,7 +378,7 @@ def build_deck(cfg: SectionConfig, mesh_dir: str = ".") -> Deck:
         settle_velocity_m_s=p.settle_velocity_m_s,
         static_steps=int(round(p.static_s / dt)), flow_steps=int(round(p.flow_s / dt)),
         blocked_steps=int(round(p.blocked_s / dt)), close=tuple(close_), tighten=tuple(tighten),
-        flow_thermo=tuple(flow_thermo), arch_zone=(g.tube_radius_m, -0.5 * d_max, 2.0 * d_max),
+        flow_thermo=tuple(flow_thermo), arch_zone=arch_zone,
         flow_chunk_steps=_steps(o.snapshot_interval_s or p.flow_s or dt, dt),
         dt_s=dt, n_beads=n, layout=layout, _mesh_segments=g.mesh_segments,
         cohesion_on=tuple(cohesion_on), bulk_top_m=bulk_top, settle_ceiling_m=settle_ceiling,
