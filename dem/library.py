@@ -219,14 +219,8 @@ class Library:
         """Writable view (nlocal, ncol) of a ``fix property/atom`` per-atom vector-style field
         (``lammps_extract_fix(h, id, 1, 2, 0, 0)``; LAMMPS stores 2D per-atom arrays
         contiguously, so the first row pointer spans them all)."""
-        n = int(self.extract_global("nlocal")) if nlocal is None else int(nlocal)
         ptr = self._lib.lammps_extract_fix(self.handle, fix_id.encode(), 1, 2, 0, 0)
-        if not ptr:
-            raise LibraryError(f"lammps_extract_fix({fix_id!r}, per-atom array) returned NULL")
-        if n == 0:
-            return np.empty((0, ncol))
-        data = ctypes.cast(ptr, ctypes.POINTER(ctypes.POINTER(ctypes.c_double)))[0]
-        return np.ctypeslib.as_array(data, shape=(n, ncol))
+        return self._peratom_rows(ptr, f"lammps_extract_fix({fix_id!r}, per-atom array)", ncol, nlocal)
 
     def extract_compute_scalar(self, compute_id: str) -> float:
         """Global scalar of a compute (``lammps_extract_compute(h, id, 0, 0)``).
@@ -240,10 +234,15 @@ class Library:
 
     def extract_compute_peratom_array(self, compute_id: str, ncol: int, nlocal: int | None = None) -> np.ndarray:
         """View (nlocal, ncol) of a per-atom array compute (``lammps_extract_compute(h, id, 1, 2)``)."""
-        n = int(self.extract_global("nlocal")) if nlocal is None else int(nlocal)
         ptr = self._lib.lammps_extract_compute(self.handle, compute_id.encode(), 1, 2)
+        return self._peratom_rows(ptr, f"lammps_extract_compute({compute_id!r}, per-atom array)",
+                                  ncol, nlocal)
+
+    def _peratom_rows(self, ptr, what: str, ncol: int, nlocal: int | None) -> np.ndarray:
+        """(nlocal, ncol) view of a LAMMPS ``double **`` per-atom array (contiguous rows)."""
         if not ptr:
-            raise LibraryError(f"lammps_extract_compute({compute_id!r}, per-atom array) returned NULL")
+            raise LibraryError(f"{what} returned NULL")
+        n = int(self.extract_global("nlocal")) if nlocal is None else int(nlocal)
         if n == 0:
             return np.empty((0, ncol))
         data = ctypes.cast(ptr, ctypes.POINTER(ctypes.POINTER(ctypes.c_double)))[0]
