@@ -11,11 +11,15 @@
    from that same restart, and the plugged static stage (``--steps`` steps, no air) is timed
    by dem's own particle-steps/s of that stage. Target speed-up ≥ 1.6.
 
+The batch pays a fixed ≈ 3.5 s (LocalCluster start-up, the workers' imports), so the ratio
+depends on the length of the runs: measured idle, 0.70 with runs of 5 s (flow 0.05 s), 0.63
+with 9.5 s (0.2 s), 0.54 with 19 s (0.5 s, the default: a real section run is minutes).
+
 The machine's load average is printed with the figures: on a shared 2-core machine other
 processes take cores from both measurements (unequally, so ratios are noisy).
 
 Usage:  python3 benchmarks/batch.py [--only batch|mpi] [--section-mm 20] [--steps 2000]
-                                    [--cache DIR] [--batch-flow-s 0.05]
+                                    [--cache DIR] [--batch-flow-s 0.5]
 """
 from __future__ import annotations
 
@@ -127,7 +131,8 @@ def main(argv=None) -> int:
     ap.add_argument("--only", choices=("batch", "mpi"), default=None)
     ap.add_argument("--section-mm", type=float, default=20.0)
     ap.add_argument("--steps", type=int, default=2000)
-    ap.add_argument("--batch-flow-s", type=float, default=0.05)
+    ap.add_argument("--batch-flow-s", type=float, default=0.5,
+                    help="flow time of each run (0.5 s: ≈ 19 s of wall per run here)")
     ap.add_argument("--cache", default=None, help="packing cache for the MPI bed (default: temp dir)")
     args = ap.parse_args(argv)
     work = Path(tempfile.mkdtemp(prefix="granpipe-bench-batch-"))
