@@ -113,8 +113,8 @@ def spacetime_figure(fields: Fields, fronts=None, max_columns: int = 1500) -> Fi
                 ax.plot(fit.time_s * 1e3, fit.z_m * 1e3, ".", color="magenta", ms=2)
         ax.set_ylim(z.max() + 0.5 * fields.bin_width_m * 1e3, 0.0)   # z grows downward
         ax.set_ylabel("depth z (mm)")
-    axes[0].set_title("spatio-temporal diagrams — solid: outlet opens; dash-dot: arch closes "
-                      "it; dotted: top of the outlet cone; dashed: probes; orange/magenta: "
+    axes[0].set_title("spatio-temporal diagrams — solid: outlet opens; dash-dot: arch closes it;\n"
+                      "dotted: top of the outlet cone; dashed: probes; orange/magenta: "
                       "decompaction/blockage crossings", fontsize=9)
     axes[-1].set_xlabel("time (ms)")
     return fig
