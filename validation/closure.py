@@ -238,8 +238,7 @@ def _smooth_c(c, window: int, z_bins: int):
 
 def _static_noise_variance(fields: Fields, c_smooth, bins) -> float:
     """Variance of the smoothed c about each bin's median over the samples before opening."""
-    before = fields.time_s < fields.outlet_open_time_s if fields.opened else \
-        np.zeros(fields.nt, dtype=bool)
+    before = fields.before_opening()
     if before.sum() < 8:
         return 0.0
     x = c_smooth[before][:, bins]
@@ -281,8 +280,9 @@ def static_packing(fields: Fields, fronts: FrontAnalysis | None = None):
     bin-to-bin std, standard error 1.2533·std/√n_bins of that median)."""
     from .fronts import bed_bins
     tube = fronts.bins if fronts is not None else bed_bins(fields)[1:]
-    if fields.opened and np.any(fields.time_s < fields.outlet_open_time_s):
-        static = fields.particle_fraction[fields.time_s < fields.outlet_open_time_s][:, tube]
+    before = fields.before_opening()
+    if np.any(before):
+        static = fields.particle_fraction[before][:, tube]
         per_bin = np.median(static, axis=0)
     else:
         if fronts is None:
@@ -303,8 +303,7 @@ def static_reference(fields: Fields, bins):
     """
     ref = np.full(fields.nz, np.nan)
     se = np.full(fields.nz, np.nan)
-    before = fields.time_s < fields.outlet_open_time_s if fields.opened else \
-        np.zeros(fields.nt, dtype=bool)
+    before = fields.before_opening()
     if before.sum() < 8:
         return ref, se
     c = fields.particle_fraction[before][:, bins]
@@ -322,8 +321,7 @@ def static_structure_resolved(fields: Fields, bins, factor: float = 3.0) -> bool
     unlike σ/√n this also holds for time-correlated noise (as long as the record is long
     against the correlation time). Resolved when structure > ``factor`` × error.
     """
-    before = fields.time_s < fields.outlet_open_time_s if fields.opened else \
-        np.zeros(fields.nt, dtype=bool)
+    before = fields.before_opening()
     c = fields.particle_fraction[before][:, bins]
     if c.shape[0] < 16 or c.shape[1] < 3:
         return False

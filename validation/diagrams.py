@@ -86,8 +86,7 @@ def spacetime_figure(fields: Fields, fronts=None, max_columns: int = 1500) -> Fi
     panels = [(c.T, "particle fraction c", "viridis", c_lo, c_hi),
               (v.T, "grain velocity v\n(m/s, down > 0)", "RdBu_r", -v_abs, v_abs),
               (dp.T, "δp = p − p₀ (Pa)", "RdBu_r", -p_abs, p_abs)]
-    before = fields.time_s < fields.outlet_open_time_s if fields.opened else \
-        np.zeros(fields.nt, dtype=bool)
+    before = fields.before_opening()
     if before.sum() >= 2:
         # c against each bin's own static packing: a DEM bed's frozen packing structure
         # (bin-to-bin stripes in c) hides the small flowing deficits; this shows them
@@ -152,8 +151,7 @@ def loop_figure(fields: Fields) -> tuple[Figure, list]:
     fig = Figure(figsize=(3.2 * n + 1, 3.6))
     axes = np.atleast_1d(fig.subplots(1, n))
     fig.subplots_adjust(left=0.08, right=0.98, bottom=0.16, top=0.9, wspace=0.35)
-    before = fields.time_s < fields.outlet_open_time_s if fields.opened else \
-        np.zeros(fields.nt, dtype=bool)
+    before = fields.before_opening()
     rows = []
     for ax, zp in zip(axes, fields.probe_z_m):
         cs = slice_fraction(fields, zp)

@@ -209,6 +209,13 @@ class Fields:
         """Whether the outlet was opened during the recorded interval."""
         return math.isfinite(self.outlet_open_time_s)
 
+    def before_opening(self) -> np.ndarray:
+        """Boolean mask (nt,) of the samples before the outlet opened (all False if it never
+        did): the static, plugged record."""
+        if not self.opened:
+            return np.zeros(self.nt, dtype=bool)
+        return self.time_s < self.outlet_open_time_s
+
     @property
     def outlet_close_time_s(self) -> float:
         """When the arch closed the outlet again (dem's blocked stage), s; NaN if it never did.
