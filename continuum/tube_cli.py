@@ -105,6 +105,17 @@ def _write_text(path, text: str) -> None:
     atomic_write_text(path, text)
 
 
+def _write_rows_csv(path, rows) -> None:
+    """Rows (dicts with the same keys) as a CSV table, written atomically."""
+    import csv
+    import io
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=list(rows[0].keys()))
+    writer.writeheader()
+    writer.writerows(rows)
+    _write_text(path, buf.getvalue())
+
+
 def _jsonable(obj):
     from continuum.files import jsonable
     return jsonable(obj)
@@ -223,14 +234,7 @@ def _compare(args, base_params) -> int:
            "cycle_markdown": cycle_md}
     if args.out:
         _write_text(os.path.join(args.out, "comparison.md"), md)
-        import csv
-        import io
-        buf = io.StringIO()
-        w = csv.DictWriter(buf, fieldnames=list(rows[0].keys()))
-        w.writeheader()
-        for r in rows:
-            w.writerow(r)
-        _write_text(os.path.join(args.out, "comparison_cases.csv"), buf.getvalue())
+        _write_rows_csv(os.path.join(args.out, "comparison_cases.csv"), rows)
         if not args.no_figures:
             from validation.tube_figures import plot_mechanisms, plot_sweep, write_comparison_html
             sweep_png = plot_sweep(rows, os.path.join(args.out, "tube_sweep.png"))
@@ -266,8 +270,6 @@ SCAN_GRID = {"mobility_prefactor": (30.0, 60.0, 100.0, 450.0, 1000.0),
 
 
 def _scan(args, base_params) -> int:
-    import csv
-    import io
     import itertools
     from continuum.tube import analyse_tube, run_tube
     keys = list(SCAN_GRID)
@@ -315,12 +317,7 @@ def _scan(args, base_params) -> int:
           f"{args.duration:g} s per run)\n\n" + "\n".join(lines) + "\n")
     if args.out:
         _write_text(os.path.join(args.out, "scan.md"), md)
-        buf = io.StringIO()
-        w = csv.DictWriter(buf, fieldnames=list(rows[0].keys()))
-        w.writeheader()
-        for r in rows:
-            w.writerow(r)
-        _write_text(os.path.join(args.out, "scan.csv"), buf.getvalue())
+        _write_rows_csv(os.path.join(args.out, "scan.csv"), rows)
     if args.json:
         print(json.dumps(_jsonable({"rows": rows})))
     else:
