@@ -42,8 +42,6 @@ import pickle
 import time
 from pathlib import Path
 
-import numpy as np
-
 from dem.config import SectionConfig
 from dem.output import atomic_write_json
 

@@ -16,8 +16,9 @@ from validation.batch import collect_results, load_sweep, run_batch, run_state
 
 # ≈ 260 beads of 0.5 mm in a 5 mm section: seconds per run. The air table makes them coupled
 # (fields.npz); p0 is swept because it does not change the packing, so runs share one bed.
-# Bins wider than the largest bead (0.6 > 0.55 mm): coupling/hook.py decides its binning
-# kernel per rank, and a rank without beads would otherwise pick the other kernel under MPI.
+# Bins wider than the largest bead (0.6 > 0.55 mm), so every rank bins with the two-bin kernel
+# (coupling/hook.py now makes that choice once for all ranks; test_coupling_mpi covers the
+# mixed case).
 TINY_BASE = """
 [base.material]
 diameters_m = [0.5e-3, 0.55e-3]
