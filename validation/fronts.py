@@ -404,8 +404,8 @@ def _ramp_start(smooth_v, k_on: int, k_off: int, fraction: float) -> int:
     return k_on + int(above[-1]) + 1 if above.size else k_off
 
 
-def _mass_balance(fields: Fields, bins, off_t, off_idx, rule: FrontRule, cycle: int,
-                  rng, on_idx=None, smooth=None) -> MassBalance | None:
+def _mass_balance(fields: Fields, bins, off_idx, on_idx, smooth, rule: FrontRule, cycle: int,
+                  rng) -> MassBalance | None:
     c_all, v_all, t = fields.particle_fraction, fields.grain_velocity_m_s, fields.time_s
     g, m = rule.guard_samples, rule.upstream_samples
     zs, cps, vps, cbs = [], [], [], []
@@ -415,8 +415,7 @@ def _mass_balance(fields: Fields, bins, off_t, off_idx, rule: FrontRule, cycle: 
             continue
         # "just above the front": before the stop's own ramp (a DEM blockage front is an
         # elastic wave that decelerates the grains over ~1 ms, not a sharp shock)
-        k_up = k if smooth is None else min(k, _ramp_start(smooth[:, jb], int(on_idx[jb, cycle]), int(k),
-                                                           rule.ramp_fraction))
+        k_up = min(k, _ramp_start(smooth[:, jb], int(on_idx[jb, cycle]), int(k), rule.ramp_fraction))
         if k_up - g - m < 0:
             continue
         sl = slice(k_up - g - m, k_up - g)
@@ -481,8 +480,8 @@ def detect_fronts(fields: Fields, rule: FrontRule = FrontRule(), seed: int = 0) 
             fit = fit_front("blockage", cyc, z, off, resolution)
             if fit is not None:
                 block.append(fit)
-                m = _mass_balance(fields, bins, ev["off_time_s"], ev["off_idx"], rule, cyc, rng,
-                                  on_idx=ev["on_idx"], smooth=ev["smooth"])
+                m = _mass_balance(fields, bins, ev["off_idx"], ev["on_idx"], ev["smooth"], rule,
+                                  cyc, rng)
                 if m is not None:
                     mb.append(m)
     return FrontAnalysis(rule=rule, bins=bins, threshold=ev["threshold"],
