@@ -47,12 +47,15 @@ class PeakMemory:
 
 
 class FixesOnly:
-    """Issues the air hook's LIGGGHTS commands (the compiled CFD-coupling force fix and its
-    variable) and nothing else: isolates LIGGGHTS' own per-step cost of the force path."""
+    """Issues the air hook's LIGGGHTS commands (the compiled CFD-coupling force fix) and is
+    called from inside the run every step like the air hook, doing nothing: isolates the
+    per-step cost of the force path and of the in-run callback (dem/callback.py), without the
+    coupling's Python work. Without the callback shim dem would call it with `run 1` chunks."""
 
     name = "fixes_only"
     stages = frozenset({"static", "flow", "blocked"})
-    interval_steps = 10 ** 9
+    interval_steps = 1
+    in_run = True
 
     def commands(self):
         from coupling.hook import AirCoupling

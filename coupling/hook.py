@@ -93,6 +93,10 @@ class AirCoupling:
 
     name = "air"
     stages = frozenset({"static", "flow", "blocked"})
+    # called from inside LIGGGHTS' runs when dem can (dem/callback.py): no `run` per refresh.
+    # In a step's post_force the beads' positions are those of the step's end time t and
+    # their velocities those at t − dt/2; the fields written there act in that step's force.
+    in_run = True
     track_total_force = True      # sum the per-atom forces at each refresh (verify, tests)
 
     def __init__(self, air_params, section_config, initial_pressure_pa=None, record=True):
@@ -206,7 +210,12 @@ class AirCoupling:
         air column itself is restored with the hook, so a binning pass and a force split on the
         restored beads give back exactly the fields the interrupted run was applying.
         """
+        # only the beads' slots come from the restored beads: the bin fields are those the
+        # interrupted run binned (in a run's post_force its velocities were at t − dt/2, not
+        # the restart's t), so they are kept
+        binned = (self.c, self.v, self.face_advection)
         self._bin(engine)
+        self.c, self.v, self.face_advection = binned
         self._apply_forces(engine)
 
     def finish(self, run_dir) -> dict:

@@ -12,6 +12,14 @@ whenever LIGGGHTS sorts them — ``ids()`` is the only stable key (index by it, 
 Units are LIGGGHTS ``units si``: m, s, kg, N. Axis convention: see :mod:`dem.geometry`
 (z up, gravity −z, outlet at the bottom).
 
+In-run callbacks: a ``fix ID group external pf/callback N 1`` issued through :meth:`Engine.command`
+is wired at once to this engine's trampoline (:mod:`dem.callback` builds the shim that makes
+that possible), which calls :attr:`Engine.on_step` ``(step)`` from inside the ``run`` — every N
+steps, plus once in each run's setup — and keeps the fix's own force array at zero. An
+exception raised there cannot cross LIGGGHTS' C++ frames: the trampoline stores it, ignores
+the remaining calls of that ``run``, and :meth:`Engine.run` raises it when the run returns.
+:meth:`Engine.step_callbacks_available` says whether the shim could be built.
+
 Engine failures: an invalid command or a lost atom makes LIGGGHTS call ``exit(1)`` (or
 ``MPI_Abort``, or crash): the process dies. Use :mod:`dem.worker` to run an engine in a child
 process whenever the caller must survive that; ``Engine`` itself only records the log path so
@@ -19,6 +27,7 @@ the worker can read the ERROR line and tail.
 """
 from __future__ import annotations
 
+import ctypes
 import os
 from pathlib import Path
 
@@ -26,7 +35,11 @@ import numpy as np
 
 from dem.library import LIBRARY_NAME, Library
 
-__all__ = ["Engine"]
+__all__ = ["Engine", "StepCallbackError"]
+
+
+class StepCallbackError(RuntimeError):
+    """The in-run callback failed without an exception of its own (should not happen)."""
 
 # First words of commands after which the next run must set up again (`pre yes`).
 _SETUP_CHANGING = frozenset({
@@ -67,6 +80,10 @@ class Engine:
                             "-echo", "log"], comm=comm, library=library)
         self._needs_setup = True          # the first run always needs `pre yes`
         self.history: list[str] = []      # every command issued, in order (for decks/debugging)
+        self.on_step = None               # callable(step) called inside runs (module docstring)
+        self._callback_error = None       # exception raised inside the last run's callbacks
+        self._trampoline = None           # the ctypes function LIGGGHTS calls (kept alive here)
+        self._zeroed_external = (None, 0)  # (fexternal row-0 address, rows zeroed)
 
     # ------------------------------------------------------------------ lifecycle
     def close(self) -> None:
@@ -86,10 +103,48 @@ class Engine:
         if not line or line.startswith("#"):
             return
         self.history.append(line)
-        first = line.split(None, 1)[0]
-        if first in _SETUP_CHANGING:
+        words = line.split()
+        if words[0] in _SETUP_CHANGING:
             self._needs_setup = True
         self.lib.command(line)
+        if words[0] == "fix" and len(words) > 4 and words[3] == "external" and words[4] == "pf/callback":
+            self._wire_callback(words[1])
+
+    # ------------------------------------------------------------------ in-run callbacks
+    def step_callbacks_available(self) -> bool:
+        """Whether ``fix external pf/callback`` can call back into Python (:mod:`dem.callback`)."""
+        from dem.callback import load_shim
+
+        return load_shim(self.lib._lib) is not None
+
+    def _wire_callback(self, fix_id: str) -> None:
+        from dem.callback import CALLBACK_TYPE, load_shim, shim_error
+
+        setter = load_shim(self.lib._lib)
+        if setter is None:
+            # the fix now exists without a callback: LIGGGHTS would stop at the next run
+            raise RuntimeError(f"fix {fix_id} external pf/callback needs the callback shim: {shim_error()}")
+        if self._trampoline is None:
+            self._trampoline = CALLBACK_TYPE(self._callback)
+        rc = setter(self.lib.handle, fix_id.encode(), ctypes.cast(self._trampoline, ctypes.c_void_p), None)
+        if rc != 0:
+            raise RuntimeError(f"fix {fix_id}: setting its callback failed (code {rc})")
+
+    def _callback(self, caller, step, nlocal, ids, x, fexternal) -> None:
+        # called by LIGGGHTS from post_force: nothing may propagate out of here
+        try:
+            if nlocal > 0:
+                # zero fexternal when LIGGGHTS has (re)allocated it; rows of atoms that
+                # migrate in from another rank arrive with that rank's zeros
+                row0 = ctypes.addressof(fexternal[0].contents)
+                if row0 != self._zeroed_external[0] or nlocal > self._zeroed_external[1]:
+                    np.ctypeslib.as_array(fexternal[0], shape=(nlocal, 3))[:] = 0.0
+                    self._zeroed_external = (row0, nlocal)
+            if self._callback_error is None and self.on_step is not None:
+                self.on_step(int(step))
+        except BaseException as err:    # noqa: BLE001 — re-raised by run()
+            if self._callback_error is None:
+                self._callback_error = err
 
     def commands(self, lines) -> None:
         """Issue several commands in order (each via ``lammps_command``)."""
@@ -116,6 +171,9 @@ class Engine:
         do_pre = self._needs_setup or bool(pre)
         self.lib.command(f"run {n_steps} pre {'yes' if do_pre else 'no'} post {'yes' if post else 'no'}")
         self._needs_setup = False
+        if self._callback_error is not None:
+            err, self._callback_error = self._callback_error, None
+            raise err
 
     # ------------------------------------------------------------------ globals
     @property

@@ -17,6 +17,12 @@ Stages dem exposes, in order: ``"settle"`` (only when the packing is not cached)
 ``"blocked"`` (only with ``protocol.blocked_s`` > 0: the plug put back).
 Optional: a hook with a ``stage_started(stage, time_s)`` method is told when each stage it
 is active in begins (after ``start`` for the first one; "flow" begins right after opening).
+Optional: a hook with ``in_run = True`` may be called from inside LIGGGHTS' runs, on the same
+schedule, through one ``fix external pf/callback`` (:mod:`dem.callback`; dem falls back to
+chunks where the callback shim cannot be built, or with ``GRANPIPE_IN_RUN=0``). It is then
+called from a step's ``post_force``: positions are those of the step's end time t,
+velocities those at t − dt/2, and per-atom force fields it writes act in that same step. It must not issue
+LIGGGHTS commands from ``after_steps``.
 A hook may declare ``stages`` (a set of stage names) to be active only there; default:
 ``{"static", "flow", "blocked"}``. Hooks are constructed inside the worker process (see
 :mod:`dem.worker`), from dotted paths (:func:`load_object`).

@@ -1,8 +1,9 @@
 """The section protocol, in-process: fill → settle → static (plugged) → open → flow (SPEC §6).
 
 :func:`run_section_inprocess` drives an :class:`dem.engine.Engine` through the stages of
-:mod:`dem.deck`, calls step hooks (:mod:`dem.hooks`), samples the outlet mass flow and writes
-the run directory (:mod:`dem.output`). It runs in whatever process calls it: use
+:mod:`dem.deck`, calls step hooks (:mod:`dem.hooks`) — from inside the runs for ``in_run`` hooks
+(:class:`_InRunHooks`, :mod:`dem.callback`), else between ``run N`` chunks — samples the
+outlet mass flow and writes the run directory (:mod:`dem.output`). It runs in whatever process calls it: use
 :func:`dem.worker.run_section` to run it in a child process so a LIGGGHTS crash becomes an
 exception (the default for the CLI and tests); call it directly under ``mpirun`` with a
 communicator.
@@ -72,6 +73,7 @@ DECK_VERSION = 6            # bump when deck generation changes what a packing l
 GRAVITY = 9.81
 BLOWUP_SPEED_M_S = 20.0     # a granular column under gravity never gets near this
 BLOWUP_CHECK_STEPS = 50     # a blow-up does not heal: checking every 50 steps catches it
+IN_RUN_ENV = "GRANPIPE_IN_RUN"   # "0": drive in_run hooks with `run N` chunks anyway (comparisons)
 
 
 class SettleError(RuntimeError):
@@ -180,6 +182,51 @@ class _OutletSampler:
         return t, m, f, superficial_velocity_m_s(f, self.density, self.tube_radius)
 
 
+class _InRunHooks:
+    """Calls the stage's ``in_run`` hooks from inside LIGGGHTS' runs (:mod:`dem.callback`).
+
+    One ``fix external pf/callback 1 1`` calls :meth:`__call__` from every step's
+    ``post_force``; a hook is called when its own interval has elapsed since the stage started,
+    the same schedule as the chunked loop, but without a ``run`` per refresh. Inside a step,
+    positions are those of the step's end time t and velocities those at t − dt/2.
+    """
+
+    FIX_ID = "granpipe_in_run"
+    COMMAND = f"fix {FIX_ID} all external pf/callback 1 1"
+
+    def __init__(self, engine):
+        self.engine = engine
+        self.active = []
+        self.stage_start_step = 0
+        self.last_step = None
+        self.dt_s = engine.dt_s
+        engine.on_step = self
+
+    def begin(self, hooks, stage_start_step):
+        self.active = [(h, max(1, int(h.interval_steps))) for h in hooks]
+        self.stage_start_step = int(stage_start_step)
+        self.last_step = self.engine.step           # already handled (or the stage's start)
+        self.dt_s = self.engine.dt_s
+
+    def end(self):
+        self.active = []
+
+    def __call__(self, step):
+        if step == self.last_step:                 # a run's setup repeats the current step
+            return
+        self.last_step = step
+        k = step - self.stage_start_step
+        if k <= 0:
+            return
+        for hook, interval in self.active:
+            if k % interval == 0:
+                hook.after_steps(self.engine, step, step * self.dt_s)
+
+
+def _in_run(hook) -> bool:
+    return bool(getattr(hook, "in_run", False))
+
+
 class _Snapshots:
     def __init__(self, run_dir, interval_steps, rank0):
         self.run_dir = Path(run_dir)
@@ -198,10 +245,11 @@ class _Snapshots:
 
 
 def _run_stage(engine, stage, n_steps, hooks, samplers, clock, progress_steps, run_dir, started,
-               start_done=0, announce=True):
+               start_done=0, announce=True, in_run=None):
     """Advance a stage to ``n_steps`` steps from ``start_done`` (> 0 when resuming a checkpoint),
     calling hooks/samplers when their interval elapses (event-driven chunks, counted from the
-    stage's start so intervals stay aligned across a resume)."""
+    stage's start so intervals stay aligned across a resume). With ``in_run`` (an
+    :class:`_InRunHooks`), the ``in_run`` hooks are called from inside the runs instead."""
     active = [h for h in hooks if stage in hook_stages(h)]
     for h in active:
         if id(h) not in started:
@@ -211,9 +259,12 @@ def _run_stage(engine, stage, n_steps, hooks, samplers, clock, progress_steps, r
         for h in active:
             if hasattr(h, "stage_started"):
                 h.stage_started(stage, engine.time_s)
-    events = [(h, max(1, int(h.interval_steps)), True) for h in active]
+    inside = [h for h in active if in_run is not None and _in_run(h)]
+    events = [(h, max(1, int(h.interval_steps)), True) for h in active if h not in inside]
     events += [(s, max(1, int(s.interval_steps)), False) for s in samplers]
     done = int(start_done)
+    if in_run is not None:
+        in_run.begin(inside, engine.step - done)
     t_wall = time.perf_counter()
     next_report = done + progress_steps
     next_blowup_check = done
@@ -240,7 +291,15 @@ def _run_stage(engine, stage, n_steps, hooks, samplers, clock, progress_steps, r
         if done >= next_report:
             clock.report(stage, done, n_steps, engine.time_s, t_wall, chunk)
             next_report = done + progress_steps
+    if in_run is not None:
+        in_run.end()
     return time.perf_counter() - t_wall
+
+
+def _mpi_min():
+    from mpi4py import MPI
+
+    return MPI.MIN
 
 
 def _settle(engine, deck: Deck, hooks, clock, run_dir, started):
@@ -369,6 +428,11 @@ def run_section_inprocess(cfg: SectionConfig, run_dir, *, cache_dir=None, use_ca
 
     with Engine(run_dir / "log.liggghts", comm=comm) as engine:
         clock = _Clock(progress, deck.n_beads)
+        # hooks refreshed inside the runs when the callback shim is available (dem/callback.py)
+        use_in_run = (any(_in_run(h) for h in hooks) and os.environ.get(IN_RUN_ENV, "1") != "0"
+                      and engine.step_callbacks_available())
+        if comm is not None and any(_in_run(h) for h in hooks):
+            use_in_run = bool(comm.allreduce(int(use_in_run), op=_mpi_min()))   # all or none
         if ck is None:
             cache_dir_ = Path(cache_dir) if cache_dir else default_cache_dir()
             key = cfg.packing_key({"deck_version": DECK_VERSION, "nprocs": nprocs})
@@ -415,7 +479,10 @@ def run_section_inprocess(cfg: SectionConfig, run_dir, *, cache_dir=None, use_ca
             if comm is not None:
                 engine.run(0, pre=True)          # re-decompose the tightened box
                 summary["beads_per_rank"] = [int(n) for n in comm.allgather(engine.nlocal)]
-            # hooks' commands, once, before the first stage they are active in
+            # hooks' commands, once, before the first stage they are active in; the in-run
+            # callback's fix first (the resume path re-creates it in the same place)
+            if use_in_run:
+                engine.command(_InRunHooks.COMMAND)
             for h in hooks:
                 engine.commands(h.commands())
             sampler = _OutletSampler(engine, max(1, round(o.flow_sample_interval_s / deck.dt_s)),
@@ -435,13 +502,16 @@ def run_section_inprocess(cfg: SectionConfig, run_dir, *, cache_dir=None, use_ca
             stage, done, wall, marks = ck["stage"], int(ck["done_steps"]), dict(ck["wall"]), dict(ck["marks"])
             started = {id(hooks[i]) for i in ck["started_hooks"]}
             engine.commands(deck.restart_header(str(ckdir / ck["restart"])))
-            engine.commands(resume_commands(deck, stage, done, [h.commands() for h in hooks],
-                                            extra_commands))
+            engine.commands(resume_commands(
+                deck, stage, done, ([[_InRunHooks.COMMAND]] if use_in_run else [])
+                + [h.commands() for h in hooks], extra_commands))
             engine.run(0, pre=True)
             clock.n_beads = engine.natoms
             for h in hooks:
                 restore_hook(h, engine)
 
+        in_run = _InRunHooks(engine) if use_in_run else None
+        summary["hooks_in_run"] = bool(use_in_run)
         samplers = [sampler] + ([snaps] if snaps is not None else [])
         ctx = {"hooks": hooks, "sampler": sampler, "snaps": snaps, "summary": summary,
                "started": started, "wall": wall, "marks": marks, "stage": stage,
@@ -456,7 +526,7 @@ def run_section_inprocess(cfg: SectionConfig, run_dir, *, cache_dir=None, use_ca
                 engine.run(0, pre=True)
                 wall[name] = wall.get(name, 0.0) + _run_stage(
                     engine, name, n_steps, hooks, samplers, clock, progress_steps, run_dir,
-                    started, start_done=start_done)
+                    started, start_done=start_done, in_run=in_run)
 
         def enter(name):
             ctx.update(stage=name, stage_start_step=engine.step)
