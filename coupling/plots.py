@@ -23,8 +23,11 @@ def _save(fig, path):
     return path
 
 
-def plot_front_arrivals(path, fronts, depth_m, speeds_m_s):
-    """``fronts``: label → arrival times after opening (s) per depth (NaN where none)."""
+def plot_front_arrivals(path, fronts, depth_m, speeds_m_s, breaks_m=None):
+    """``fronts``: label → arrival times after opening (s) per depth (NaN where none);
+    ``breaks_m``: label → depth of the break between the front's branch next to the outlet and
+    the screened branch above it (:func:`coupling.verify.front_arrival_regimes`), drawn as a
+    dashed line in the label's colour."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -32,13 +35,17 @@ def plot_front_arrivals(path, fronts, depth_m, speeds_m_s):
     fig, ax = plt.subplots(figsize=(5.5, 4))
     for label, arrival in fronts.items():
         arr = np.asarray(arrival, dtype=float)
-        ax.plot(arr * 1e3, np.asarray(depth_m) * 1e3, "o-",
-                label=f"{label}: {speeds_m_s[label]:.3g} m/s")
+        (line,) = ax.plot(arr * 1e3, np.asarray(depth_m) * 1e3, "o-",
+                          label=f"{label}: {speeds_m_s[label]:.3g} m/s")
+        d_break = (breaks_m or {}).get(label)
+        if d_break is not None:
+            ax.axhline(d_break * 1e3, color=line.get_color(), ls="--", lw=0.8)
     ax.invert_yaxis()
     ax.set_xlabel("arrival after opening (ms)")
     ax.set_ylabel("depth below section top (mm)")
     ax.set_title("decompaction front (per-bead displacement by id)")
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=8, title="speed below the dashed break" if breaks_m else None,
+              title_fontsize=8)
     fig.tight_layout()
     out = _save(fig, path)
     plt.close(fig)

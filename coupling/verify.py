@@ -18,7 +18,10 @@ Every check runs LIGGGHTS through dem's protocol (cached settled bed → plugged
 5. Decompaction-front speed (tracked by per-bead displacement, by id) against
    √(v_sound² + c_skeleton²), c_skeleton measured without air on the same bed. 20 %. And the
    ratio of front speeds at 4 p₀ and p₀ (≈ 2 when the air controls the front; expected value
-   from the same formula).
+   from the same formula). On a long section the wall screens the front (Janssen): its
+   amplitude decays with height, and above a break the threshold is crossed only by the slow
+   growth of the screened response; the speed is that of the arrival branch next to the
+   outlet (:func:`front_arrival_regimes`), the break depth and upper branch are reported.
 Each check prints measured, expected, tolerance, pass/fail and the regime number L v_sound/D.
 
 The verify beds are settled to ``VERIFY_SETTLE_VELOCITY_M_S`` (bulk rms speed; the top layer to
@@ -236,15 +239,68 @@ def expected_mode_diffusivity(c_profile, length_m, h_m, p_pa=P0_PA, gamma=GAMMA_
     return d_eff, float(pressure_diffusivity(carman_kozeny_permeability(c_bar), c_bar, p_pa, gamma))
 
 
+def _line_rss(x, y, basis):
+    coef, *_ = np.linalg.lstsq(basis, y, rcond=None)
+    return float(np.sum((basis @ coef - y) ** 2)), coef
+
+
+def front_arrival_regimes(depth_m, arrival_s, min_points=4):
+    """Arrival time against depth: one straight line, or two joined at a break (BIC).
+
+    Why two: a decompaction front in a wall-supported column is screened (Janssen): its
+    amplitude decays with height (on the 20 mm verify bed by ≈ 2× every 1.5 mm), so above a
+    few screening lengths the displacement at the front is below the detection threshold and
+    the threshold is crossed only later, by the slow growth of the screened response. The
+    arrival curve then bends: a steep branch next to the outlet (the front) and a slow branch
+    above (not a front speed). The model t = a + b d + g max(0, d_b − d) (continuous at the
+    break depth d_b, scanned over the depths with ≥ ``min_points`` on each side) is chosen
+    over the single line t = a + b d when its Bayesian information criterion is lower
+    (n ln(RSS/n) + k ln n, k = 3 + 1 for the break against 2).
+
+    Returns a dict: ``front_m_s`` (speed of the branch next to the outlet, upward positive),
+    ``single_line_m_s``, ``two_regimes`` (bool), and with two regimes ``break_depth_m`` and
+    ``upper_branch_m_s``.
+    """
+    d = np.asarray(depth_m, float)
+    t = np.asarray(arrival_s, float)
+    n = d.size
+    rss1, c1 = _line_rss(d, t, np.column_stack([np.ones(n), d]))
+    out = {"single_line_m_s": float(-1.0 / c1[1]) if c1[1] else float("nan"),
+           "two_regimes": False, "n_points": int(n)}
+    out["front_m_s"] = out["single_line_m_s"]
+    if n < 2 * min_points:
+        return out
+    ds = np.sort(d)
+    best = None
+    for k in range(min_points, n - min_points + 1):
+        d_break = 0.5 * (ds[k - 1] + ds[k])
+        rss, c = _line_rss(d, t, np.column_stack([np.ones(n), d, np.maximum(0.0, d_break - d)]))
+        if best is None or rss < best[0]:
+            best = (rss, d_break, c)
+    tiny = 1e-30          # an exact fit (synthetic data) must not take log(0)
+    bic1 = n * math.log(max(rss1, tiny) / n) + 2 * math.log(n)
+    bic2 = n * math.log(max(best[0], tiny) / n) + 4 * math.log(n)
+    rss2, d_break, c = best
+    if bic2 < bic1 and c[1] < 0:
+        out.update(two_regimes=True, break_depth_m=float(d_break), front_m_s=float(-1.0 / c[1]),
+                   upper_branch_m_s=float(-1.0 / (c[1] - c[2])) if c[1] != c[2] else float("inf"),
+                   bic_single=bic1, bic_two=bic2)
+    return out
+
+
 def front_speed_from_displacements(times_s, disp_m, depth_m, open_time_s, fit_range=(0.15, 0.85),
                                    noise_factor=3.0, min_threshold_m=2e-9):
     """Decompaction-front speed, m/s (upward positive), from per-depth mean displacements.
 
     Arrival at a depth = first time after opening that the mean downward displacement since
     opening exceeds a threshold = max(noise_factor × the largest excursion seen over the
-    plugged stage's last samples at the fitted depths, min_threshold_m). Needs a bed at rest when plugged (a
-    creeping bed raises the threshold until no arrival is seen). Speed = −d(depth)/d(arrival) fitted over
-    the depths in ``fit_range`` of the column (away from the agitated top and the cone).
+    plugged stage's last samples at the fitted depths, min_threshold_m). Needs a bed at rest
+    when plugged (a creeping bed raises the threshold until no arrival is seen). The arrivals
+    at the depths in ``fit_range`` of the column (away from the agitated top and the cone)
+    are fitted by :func:`front_arrival_regimes`: the speed is that of the branch next to the
+    outlet, which is the whole range when the front is not screened out before the top.
+    The details give the single-line speed and the front speed at half and twice the
+    threshold (how much the pick depends on it).
     """
     t = np.asarray(times_s)
     d = np.asarray(disp_m)
@@ -259,18 +315,34 @@ def front_speed_from_displacements(times_s, disp_m, depth_m, open_time_s, fit_ra
     noise = float(np.max(np.abs(before))) if before.size else 0.0
     threshold = max(noise_factor * noise, min_threshold_m)
     after = d[i_open:] - base
-    arrival = np.full(depth.size, np.nan)
-    for j in range(depth.size):
-        hit = np.flatnonzero(after[:, j] > threshold)
-        if hit.size:
-            arrival[j] = t[i_open + hit[0]]
-    sel = in_range & np.isfinite(arrival)
-    if sel.sum() < 3:
+
+    def arrivals(level):
+        out = np.full(depth.size, np.nan)
+        for j in range(depth.size):
+            hit = np.flatnonzero(after[:, j] > level)
+            if hit.size:
+                out[j] = t[i_open + hit[0]]
+        return out
+
+    def fit(arrival):
+        sel = in_range & np.isfinite(arrival)
+        if sel.sum() < 3:
+            return None, sel
+        return front_arrival_regimes(depth[sel], arrival[sel]), sel
+
+    arrival = arrivals(threshold)
+    regimes, sel = fit(arrival)
+    if regimes is None:
         return float("nan"), {"threshold_m": threshold, "arrival_s": (arrival - open_time_s).tolist()}
-    slope = np.polyfit(arrival[sel], depth[sel], 1)[0]
-    return float(-slope), {"threshold_m": threshold, "noise_m": noise,
-                           "arrival_s": (arrival - open_time_s).tolist(),
-                           "fitted_depths_m": depth[sel].tolist()}
+    sensitivity = {}
+    for factor in (0.5, 2.0):
+        other, _ = fit(arrivals(factor * threshold))
+        sensitivity[f"{factor:g}x_threshold_m_s"] = other["front_m_s"] if other else float("nan")
+    detail = {"threshold_m": threshold, "noise_m": noise,
+              "arrival_s": (arrival - open_time_s).tolist(),
+              "fitted_depths_m": depth[sel].tolist(), "regimes": regimes,
+              "threshold_sensitivity": sensitivity}
+    return float(regimes["front_m_s"]), detail
 
 
 def isentropic_samples(fields_path, window_s, depth_range=(0.15, 0.85)):
@@ -455,7 +527,9 @@ def run_verify(quick=True, out_dir=None, cache_dir=None):
 
         plot_front_arrivals(out_dir / "front_arrival.png",
                             {k: details[k].get("arrival_s", []) for k in details},
-                            runs["air_p0"]["front"]["depth_m"], speeds)
+                            runs["air_p0"]["front"]["depth_m"], speeds,
+                            {k: details[k]["regimes"]["break_depth_m"] for k in details
+                             if details[k].get("regimes", {}).get("two_regimes")})
         plot_isentropic(out_dir / "isentropic.png", out_dir / "air_p0" / "fields.npz", window,
                         slope_exp, sdet["paper_slope_pa"])
     except Exception as err:  # a figure must never hide the checks' numbers

@@ -146,19 +146,22 @@ def stiffness(args):
         tr = s["front"]
         speed, info = front_speed_from_displacements(tr["time_s"], tr["mean_displacement_m"],
                                                      tr["depth_m"], s["outlet_open_time_s"])
-        # the front is not one speed on a long section: fast near the outlet, slower where
-        # the wall friction holds the column — fit the lower and upper halves apart as well
-        lower, _ = front_speed_from_displacements(tr["time_s"], tr["mean_displacement_m"], tr["depth_m"],
-                                                  s["outlet_open_time_s"], fit_range=(0.6, 0.98))
-        upper, _ = front_speed_from_displacements(tr["time_s"], tr["mean_displacement_m"], tr["depth_m"],
-                                                  s["outlet_open_time_s"], fit_range=(0.15, 0.55))
-        rows.append({"youngs_modulus_pa": e, "front_speed_m_s": speed, "lower_40pc_m_s": lower,
-                     "upper_40pc_m_s": upper, "n_beads": s["settled"]["n_beads"],
+        # the front is not one speed on a long section: the wall screens it, so above a break
+        # only the slow growth of the screened column is seen (coupling.verify.front_arrival_regimes)
+        reg = info.get("regimes", {})
+        rows.append({"youngs_modulus_pa": e, "front_speed_m_s": speed,
+                     "single_line_m_s": reg.get("single_line_m_s"),
+                     "break_depth_m": reg.get("break_depth_m"),
+                     "upper_branch_m_s": reg.get("upper_branch_m_s"),
+                     "threshold_sensitivity": info.get("threshold_sensitivity"),
+                     "n_beads": s["settled"]["n_beads"],
                      "dt_s": s["dt_s"], "threshold_m": info["threshold_m"],
                      "arrival_s": info["arrival_s"], "depth_m": tr["depth_m"]})
-        print(f"E = {e:.0e} Pa: decompaction front {speed:.2f} m/s without air over 15–85 % of "
-              f"the column (lowest 40 %: {lower:.2f} m/s, upper: {upper:.2f} m/s; "
-              f"{s['settled']['n_beads']} beads, dt = {s['dt_s']:.3g} s)", flush=True)
+        where = (f"below the break at {reg['break_depth_m'] * 1e3:.1f} mm depth (above it "
+                 f"{reg['upper_branch_m_s']:.2f} m/s)" if reg.get("two_regimes") else "one branch")
+        print(f"E = {e:.0e} Pa: decompaction front {speed:.2f} m/s without air, {where}; one line "
+              f"over 15–85 % of the column: {reg.get('single_line_m_s', float('nan')):.2f} m/s "
+              f"({s['settled']['n_beads']} beads, dt = {s['dt_s']:.3g} s)", flush=True)
     if len(rows) >= 2 and all(math.isfinite(r["front_speed_m_s"]) for r in rows[:2]):
         a, b = rows[0], rows[1]
         ratio = b["front_speed_m_s"] / a["front_speed_m_s"]
