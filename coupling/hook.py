@@ -128,6 +128,7 @@ class AirCoupling:
         self.gradient_pa_m = np.zeros(self.n_bins)
         self._slot = np.zeros(0, dtype=np.intp)
         self._lower = np.zeros(0)
+        self._two_bins = None         # every bead within two bins? (chosen at the first binning)
 
     # ------------------------------------------------------------------ StepHook
     def commands(self) -> list[str]:
@@ -236,11 +237,14 @@ class AirCoupling:
         if self._slot.shape[0] != n:
             self._slot = np.empty(n, dtype=np.intp)
             self._lower = np.empty(n)
-        # one kernel choice for all ranks: the reduced arrays must have the same length
-        # everywhere (a rank without beads, or with only small ones, would choose differently)
-        self._two_bins = bool(max_two_bins(r, self.h_m))
-        if engine.comm is not None:
-            self._two_bins = engine.allreduce_sum(0 if self._two_bins else 1) == 0
+        if self._two_bins is None:
+            # one kernel choice for all ranks: the reduced arrays must have the same length
+            # everywhere (a rank without beads, or with only small ones, would choose
+            # differently); made once — no bead is inserted or resized after settling
+            two = bool(max_two_bins(r, self.h_m))
+            if engine.comm is not None:
+                two = engine.allreduce_sum(0 if two else 1) == 0
+            self._two_bins = two
         nb = self.n_bins
         if self._two_bins:
             vol, mom, area, flux = bin_particles_and_faces(x, v, r, self.z_top_m, self.h_m, nb,
