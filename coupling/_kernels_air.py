@@ -1,0 +1,183 @@
+"""Sources of the air kernels of coupling/air.py, free of numba (SPEC §4).
+
+The scheme and its documentation are in coupling/air.py, which is the module to import. Plain
+Python functions in numba's nopython subset, compiled by coupling/native.py ahead of time
+(``numba.pycc``) or, as a fallback, with ``numba.njit``; see coupling/_kernels_binning.py for
+the meaning of ``JIT_OPTIONS``, ``NATIVE_SIGNATURES`` and ``OUTPUT_ARGUMENTS``.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+OPEN = 0
+CLOSED = 1
+
+
+def _thomas(lower, diag, upper, rhs):
+    """Solve a tridiagonal system (lower[0] and upper[-1] unused); returns x."""
+    n = diag.shape[0]
+    c_prime = np.empty(n)
+    d_prime = np.empty(n)
+    c_prime[0] = upper[0] / diag[0]
+    d_prime[0] = rhs[0] / diag[0]
+    for i in range(1, n):
+        denom = diag[i] - lower[i] * c_prime[i - 1]
+        c_prime[i] = upper[i] / denom if i < n - 1 else 0.0
+        d_prime[i] = (rhs[i] - lower[i] * d_prime[i - 1]) / denom
+    x = np.empty(n)
+    x[n - 1] = d_prime[n - 1]
+    for i in range(n - 2, -1, -1):
+        x[i] = d_prime[i] - c_prime[i] * x[i + 1]
+    return x
+
+
+def _faces(p, rho, drho, w_face, k_bin, h, eta, top_kind, top_p, bot_kind, bot_p,
+           p_ref, rho_ref, n_exp):
+    """Face mass fluxes F (n+1,) and their derivatives dF/dp_left, dF/dp_right (n+1,).
+
+    Face f sits between bin f−1 (left, shallower) and bin f (right, deeper); face 0 is the
+    top end, face n the bottom end.
+    """
+    n = p.shape[0]
+    flux = np.zeros(n + 1)
+    d_left = np.zeros(n + 1)
+    d_right = np.zeros(n + 1)
+    for f in range(1, n):
+        kf = 2.0 * k_bin[f - 1] * k_bin[f] / (k_bin[f - 1] + k_bin[f])
+        rho_f = 0.5 * (rho[f - 1] + rho[f])
+        cond = rho_f * kf / (eta * h)
+        w = w_face[f]
+        if w > 0.0:
+            flux[f] = -cond * (p[f] - p[f - 1]) + w * rho[f - 1]
+            d_left[f] = cond + w * drho[f - 1]
+            d_right[f] = -cond
+        else:
+            flux[f] = -cond * (p[f] - p[f - 1]) + w * rho[f]
+            d_left[f] = cond
+            d_right[f] = -cond + w * drho[f]
+    if top_kind == OPEN:
+        rho_e = rho_ref * (top_p / p_ref) ** (1.0 / n_exp)
+        cond = 0.5 * (rho_e + rho[0]) * k_bin[0] / (eta * 0.5 * h)
+        w = w_face[0]
+        if w > 0.0:
+            flux[0] = -cond * (p[0] - top_p) + w * rho_e
+            d_right[0] = -cond
+        else:
+            flux[0] = -cond * (p[0] - top_p) + w * rho[0]
+            d_right[0] = -cond + w * drho[0]
+    if bot_kind == OPEN:
+        rho_e = rho_ref * (bot_p / p_ref) ** (1.0 / n_exp)
+        cond = 0.5 * (rho_e + rho[n - 1]) * k_bin[n - 1] / (eta * 0.5 * h)
+        w = w_face[n]
+        if w > 0.0:
+            flux[n] = -cond * (bot_p - p[n - 1]) + w * rho[n - 1]
+            d_left[n] = cond + w * drho[n - 1]
+        else:
+            flux[n] = -cond * (bot_p - p[n - 1]) + w * rho_e
+            d_left[n] = cond
+    return flux, d_left, d_right
+
+
+def air_step(mass_kg_m2, phi, w_face_m_s, k_bin_m2, dt_s, h_m, eta_pa_s, n_exp, p_ref_pa,
+             rho_ref_kg_m3, top_kind, top_p_pa, bot_kind, bot_p_pa, n_iter):
+    """Advance the air column by one implicit step.
+
+    Parameters
+    ----------
+    mass_kg_m2 : (n,) float64
+        Air mass per unit tube cross-section in each bin at the old time, kg/m².
+    phi : (n,) float64
+        Porosity 1 − c at the NEW time (from the DEM binning), > 0.
+    w_face_m_s : (n+1,) float64
+        Superficial velocity of the air carried by the grains through each face, (1 − c) v at
+        the face, m/s, downward positive (face 0 = top end, face n = bottom end).
+    k_bin_m2 : (n,) float64
+        Permeability per bin, m², > 0.
+    dt_s, h_m, eta_pa_s : float
+        Time step (s), bin width (m), air viscosity (Pa·s).
+    n_exp : float
+        Polytropic exponent: γ (isentropic) or 1 (isothermal).
+    p_ref_pa, rho_ref_kg_m3 : float
+        Reference state of the equation of state p = p_ref (ρ/ρ_ref)^n.
+    top_kind, bot_kind : int
+        0 open (fixed pressure), 1 closed (zero flux).
+    top_p_pa, bot_p_pa : float
+        Pressures of open ends, Pa.
+    n_iter : int
+        Newton iterations.
+
+    Returns
+    -------
+    mass_new : (n,) float64
+        Conservatively updated air mass, kg/m².
+    p_new : (n,) float64
+        Pressure from the new mass, Pa.
+    face_flux : (n+1,) float64
+        Air mass flux through each face during the step, kg/(m² s), downward positive.
+    """
+    n = mass_kg_m2.shape[0]
+    inv_n = 1.0 / n_exp
+    rho = np.empty(n)
+    drho = np.empty(n)
+    p = np.empty(n)
+    for j in range(n):
+        rho[j] = mass_kg_m2[j] / (phi[j] * h_m)
+        p[j] = p_ref_pa * (rho[j] / rho_ref_kg_m3) ** n_exp
+    lower = np.empty(n)
+    diag = np.empty(n)
+    upper = np.empty(n)
+    rhs = np.empty(n)
+    for _ in range(n_iter):
+        for j in range(n):
+            rho[j] = rho_ref_kg_m3 * (p[j] / p_ref_pa) ** inv_n
+            drho[j] = rho[j] * inv_n / p[j]
+        flux, d_left, d_right = _faces(p, rho, drho, w_face_m_s, k_bin_m2, h_m, eta_pa_s,
+                                       top_kind, top_p_pa, bot_kind, bot_p_pa,
+                                       p_ref_pa, rho_ref_kg_m3, n_exp)
+        for j in range(n):
+            # R_j = φ h ρ(p_j) − m_j + Δt (F_{j+1} − F_j); face j+1 has bin j on its left.
+            rhs[j] = -(phi[j] * h_m * rho[j] - mass_kg_m2[j] + dt_s * (flux[j + 1] - flux[j]))
+            diag[j] = phi[j] * h_m * drho[j] + dt_s * (d_left[j + 1] - d_right[j])
+            lower[j] = -dt_s * d_left[j] if j > 0 else 0.0
+            upper[j] = dt_s * d_right[j + 1] if j < n - 1 else 0.0
+        delta = _thomas(lower, diag, upper, rhs)
+        for j in range(n):
+            p[j] += delta[j]
+            if p[j] <= 0.0:
+                p[j] = 1e-3 * p_ref_pa   # guard; the conservative update below decides
+    for j in range(n):
+        rho[j] = rho_ref_kg_m3 * (p[j] / p_ref_pa) ** inv_n
+        drho[j] = rho[j] * inv_n / p[j]
+    flux, d_left, d_right = _faces(p, rho, drho, w_face_m_s, k_bin_m2, h_m, eta_pa_s,
+                                   top_kind, top_p_pa, bot_kind, bot_p_pa,
+                                   p_ref_pa, rho_ref_kg_m3, n_exp)
+    mass_new = np.empty(n)
+    p_new = np.empty(n)
+    for j in range(n):
+        mass_new[j] = mass_kg_m2[j] - dt_s * (flux[j + 1] - flux[j])
+        p_new[j] = p_ref_pa * (mass_new[j] / (phi[j] * h_m * rho_ref_kg_m3)) ** n_exp
+    return mass_new, p_new, flux
+
+
+def face_gradients(p_pa, p_top_end_pa, p_bot_end_pa, h_m):
+    """∂p/∂z on the n+1 faces, Pa/m (z down), end faces against the end pressures at h/2."""
+    n = p_pa.shape[0]
+    g = np.empty(n + 1)
+    g[0] = (p_pa[0] - p_top_end_pa) / (0.5 * h_m)
+    for f in range(1, n):
+        g[f] = (p_pa[f] - p_pa[f - 1]) / h_m
+    g[n] = (p_bot_end_pa - p_pa[n - 1]) / (0.5 * h_m)
+    return g
+
+
+JIT_OPTIONS = {"_thomas": {}, "_faces": {}, "air_step": {}, "face_gradients": {}}
+
+NATIVE_SIGNATURES = {
+    "air_step": (
+        "UniTuple(f8[::1], 3)(f8[::1], f8[::1], f8[::1], f8[::1], f8, f8, f8, f8, f8, f8,"
+        " intp, f8, intp, f8, intp)",
+        "UniTuple(f8[::1], 3)(f8[:], f8[:], f8[:], f8[:], f8, f8, f8, f8, f8, f8,"
+        " intp, f8, intp, f8, intp)"),
+    "face_gradients": ("f8[::1](f8[::1], f8, f8, f8)", "f8[::1](f8[:], f8, f8, f8)"),
+}
+OUTPUT_ARGUMENTS = {}
