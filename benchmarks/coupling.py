@@ -87,8 +87,10 @@ def main(argv=None):
     ap.add_argument("--out", default=None, help="directory for the run directories")
     args = ap.parse_args(argv)
 
+    from coupling.native import ensure_built
     from dem.config import config_from_mapping
 
+    ensure_built()     # a first build of the compiled kernels must not land in a timed run
     out = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="granpipe-bench-"))
     probe = config_from_mapping({"geometry": {"section_length_m": args.section_length_m}})
     dt = probe.timestep_s
@@ -102,7 +104,7 @@ def main(argv=None):
     # other processes on a shared machine; interleaving spreads slow drifts over all configs).
     configs = (("uncoupled", None, "uncoupled"), ("n1", {"coupling_interval_steps": 1}, "coupled N=1"),
                ("n10", {"coupling_interval_steps": 10}, "coupled N=10"),
-               ("fixes", "fixes_only", "force fixes only"))
+               ("fixes", "fixes_only", "fixes + empty callback"))
     trials = {key: [] for key, _, _ in configs}
     for r in range(args.rounds):
         for key, air, label in configs:
@@ -120,13 +122,17 @@ def main(argv=None):
         times = [t["memory"][what] / steps for t in trials["uncoupled"]]
         print(f"[{what[:-2]}] uncoupled {base * 1e3:.3f} ms/step (rounds spread "
               f"{(max(times) / min(times) - 1) * 100:.1f} %)")
-        print(f"[{what[:-2]}] LIGGGHTS force fixes alone (couple/cfd/force/implicit, no "
-              f"Python): {per_step('fixes', what) * 1e3:.3f} ms/step, ratio {per_step('fixes', what) / base:.3f}")
+        print(f"[{what[:-2]}] force fixes + an empty in-run callback every step (no coupling "
+              f"work): {per_step('fixes', what) * 1e3:.3f} ms/step, ratio {per_step('fixes', what) / base:.3f}")
         for key, target in (("n1", 1.10), ("n10", 1.02)):
             ratio = per_step(key, what) / base
             print(f"[{what[:-2]}] coupled {key.upper()}: {per_step(key, what) * 1e3:.3f} ms/step, "
                   f"ratio {ratio:.3f} (target <= {target}: {'met' if ratio <= target else 'NOT met'})")
     runs = {key: trials[key][0] for key in trials}
+    imports = runs["n1"].get("worker_imports", {})
+    print(f"coupled worker: numba loaded {imports.get('numba')}, pandas loaded "
+          f"{imports.get('pandas')}, kernels from {imports.get('native_extension') or 'numba JIT'}; "
+          f"hooks called inside LIGGGHTS' run: {runs['n1'].get('hooks_in_run')}")
     base_mem = max(t["memory"]["max_rss_kib"] for t in trials["uncoupled"])
     for key in ("n1", "n10"):
         mem = runs[key]["memory"]["max_rss_kib"] / base_mem

@@ -87,7 +87,8 @@ def bench_child(cfg_mapping, run_dir, air_mapping):
         hook.track_total_force = False     # a diagnostic, not part of the coupling
         hooks.append(hook)
     # last, so its clock starts after the other hooks' start(): the air hook's one-time set-up
-    # (loading its numba kernels from the cache costs ≈ 1 s of CPU per process) is not a
-    # per-step cost; the "incl. start-up" wall time printed by the benchmark keeps it
-    hooks.append(PeakMemory())
+    # is not a per-step cost; the "incl. start-up" wall time printed by the benchmark keeps it
+    from coupling.native import WorkerImports
+
+    hooks += [WorkerImports(), PeakMemory()]
     return run_section_inprocess(cfg, run_dir, hooks=hooks)

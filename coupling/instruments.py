@@ -160,8 +160,6 @@ class Recorder:
         ``scalars`` supplies p0_pa, tube_radius_m, grain_density_kg_m3, section_length_m,
         outlet_z_m, outlet_open_time_s, and any extra scalar entries.
         """
-        import pandas as pd
-
         run_dir = Path(run_dir)
         a = self.arrays()
         fields = {
@@ -183,6 +181,18 @@ class Recorder:
         table["q_air_top_m_s"] = a["q_air_top_m_s"]
         table["outlet_mass_flow_kg_s"] = self.rho * self.area_m2 * a["q_m_s"]
         table["q_m_s"] = a["q_m_s"]
-        csv = atomic_write_text(run_dir / "probes.csv",
-                                pd.DataFrame(table).to_csv(index=False, float_format="%.9g"))
+        csv = atomic_write_text(run_dir / "probes.csv", csv_text(table))
         return npz, csv
+
+
+def csv_text(table) -> str:
+    """CSV of equal-length float columns (header, ``%.9g``, NaN as an empty cell): the text
+    ``pandas.DataFrame(table).to_csv(index=False, float_format="%.9g")`` writes, without
+    importing pandas in the DEM worker (≈ 66 MiB of resident memory for one small table;
+    benchmarks/coupling.py)."""
+    names = list(table)
+    if not names:
+        return "\n"
+    cells = np.stack([np.char.mod("%.9g", np.asarray(table[k], dtype=float)) for k in names], axis=1)
+    cells[cells == "nan"] = ""
+    return "\n".join([",".join(names)] + [",".join(row) for row in cells]) + "\n"

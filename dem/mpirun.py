@@ -77,6 +77,11 @@ def run_section_mpi(cfg, run_dir, *, np: int, cache_dir=None, use_cache: bool = 
     from dem.worker import EngineError, _log_tails, log_error_line
 
     require_range("np", np, 1, 4096)
+    if "air" in cfg.to_mapping():
+        # the coupling's compiled kernels: built here once, not raced by every rank
+        from coupling.native import ensure_built
+
+        ensure_built()
     run_dir = Path(run_dir).resolve()
     run_dir.mkdir(parents=True, exist_ok=True)
     if resume and checkpoint_every_s is None:

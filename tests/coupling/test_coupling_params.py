@@ -50,3 +50,19 @@ def test_probe_and_slice_instruments():
     assert not rec.due(5e-5) and rec.due(1e-4)
     a = rec.arrays()
     assert a["slices"][0, 0] == pytest.approx(0.55) and a["q_m_s"][0] == pytest.approx(0.002)
+
+
+def test_probes_csv_is_what_pandas_would_write():
+    """probes.csv is written without pandas in the DEM worker (its import alone is ≈ 66 MiB of
+    a 120 MiB worker); the text must be exactly pandas' — NaN, ±inf, −0, tiny and large
+    values included — so every reader of the file sees no difference."""
+    import pandas as pd
+
+    from coupling.instruments import csv_text
+
+    rng = np.random.default_rng(3)
+    table = {"time_s": np.concatenate([[0.0, -0.0, np.nan, np.inf, -np.inf], rng.random(200)]),
+             "p_mid_pa": np.concatenate([[101325.0, 1e-300, 1e300, 123456789.123, -1.5],
+                                         1e5 + rng.normal(0, 50, 200)]),
+             "q_m_s": np.concatenate([[np.nan] * 5, rng.normal(0, 1e-3, 200)])}
+    assert csv_text(table) == pd.DataFrame(table).to_csv(index=False, float_format="%.9g")
