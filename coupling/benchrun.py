@@ -84,7 +84,6 @@ def bench_child(cfg_mapping, run_dir, air_mapping):
         hooks.append(FixesOnly())
     elif air_mapping is not None:
         hook = AirCoupling(AirParams.from_mapping(air_mapping), cfg, record=True)
-        hook.track_total_force = False     # a diagnostic, not part of the coupling
         hooks.append(hook)
     # last, so its clock starts after the other hooks' start(): the air hook's one-time set-up
     # is not a per-step cost; the "incl. start-up" wall time printed by the benchmark keeps it

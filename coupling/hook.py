@@ -97,7 +97,9 @@ class AirCoupling:
     # In a step's post_force the beads' positions are those of the step's end time t and
     # their velocities those at t − dt/2; the fields written there act in that step's force.
     in_run = True
-    track_total_force = True      # sum the per-atom forces at each refresh (verify, tests)
+    # sum the per-atom forces at each refresh into last_total_force_up_n: a diagnostic (verify's
+    # momentum check, tests), ≈ 0.1 ms per refresh on 30k beads, so off by default
+    track_total_force = False
 
     def __init__(self, air_params, section_config, initial_pressure_pa=None, record=True):
         if not isinstance(air_params, AirParams):

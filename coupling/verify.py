@@ -83,6 +83,8 @@ def _rel(measured, expected):
 class TracingAirCoupling(AirCoupling):
     """AirCoupling that also keeps a trace of each refresh (for the static checks)."""
 
+    track_total_force = True      # check 3 compares the per-atom force sum with πR²Δp
+
     def __init__(self, air_params, section_config, initial_pressure_pa=None, record=True):
         super().__init__(air_params, section_config, initial_pressure_pa, record)
         self.trace = {"time_s": [], "pressure_pa": [], "c": [], "v": [], "w_face_m_s": [],

@@ -49,6 +49,7 @@ SCRIPT = textwrap.dedent('''
 
     def drive(engine):
         hook = AirCoupling(params, cfg, record=False)
+        hook.track_total_force = True
         hook.start(engine, 0.0, "/tmp")
         for k in range(1, 21):
             engine.x[:, 2] += engine.v[:, 2] * engine.dt_s
