@@ -107,7 +107,9 @@ def main(argv=None):
                ("fixes", "fixes_only", "fixes + empty callback"))
     trials = {key: [] for key, _, _ in configs}
     for r in range(args.rounds):
-        for key, air, label in configs:
+        # every other round in reverse order: a drift of the machine's speed within a round
+        # (this VM's speed wanders by tens of %) then biases no config
+        for key, air, label in (configs if r % 2 == 0 else configs[::-1]):
             trials[key].append(_timed_run(cfg, out / f"{key}_{r}", air, f"{label} (round {r + 1})"))
     steps = args.steps
     n_beads = trials["n1"][0]["settled"]["n_beads"]
@@ -126,8 +128,12 @@ def main(argv=None):
               f"work): {per_step('fixes', what) * 1e3:.3f} ms/step, ratio {per_step('fixes', what) / base:.3f}")
         for key, target in (("n1", 1.10), ("n10", 1.02)):
             ratio = per_step(key, what) / base
+            # the same ratio within each round, where the runs are minutes apart at most
+            paired = float(np.median([a["memory"][what] / b["memory"][what]
+                                      for a, b in zip(trials[key], trials["uncoupled"])]))
             print(f"[{what[:-2]}] coupled {key.upper()}: {per_step(key, what) * 1e3:.3f} ms/step, "
-                  f"ratio {ratio:.3f} (target <= {target}: {'met' if ratio <= target else 'NOT met'})")
+                  f"ratio {ratio:.3f} (target <= {target}: {'met' if ratio <= target else 'NOT met'}); "
+                  f"median of the {args.rounds} rounds' own ratios {paired:.3f}")
     runs = {key: trials[key][0] for key in trials}
     imports = runs["n1"].get("worker_imports", {})
     print(f"coupled worker: numba loaded {imports.get('numba')}, pandas loaded "
