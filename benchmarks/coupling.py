@@ -134,6 +134,14 @@ def main(argv=None):
             print(f"[{what[:-2]}] coupled {key.upper()}: {per_step(key, what) * 1e3:.3f} ms/step, "
                   f"ratio {ratio:.3f} (target <= {target}: {'met' if ratio <= target else 'NOT met'}); "
                   f"median of the {args.rounds} rounds' own ratios {paired:.3f}")
+    for key in ("n1", "n10"):
+        # the hook's own time (timed inside the run) against the whole step's extra time
+        hook_ms = min(t["in_run_hooks"]["wall_s"] for t in trials[key] if "in_run_hooks" in t) \
+            * 1e3 / steps if all("in_run_hooks" in t for t in trials[key]) else float("nan")
+        extra_ms = (per_step(key, "wall_s") - per_step("uncoupled", "wall_s")) * 1e3
+        print(f"{key.upper()}: the coupling's own work {hook_ms:.3f} ms/step (best round) of "
+              f"{extra_ms:.3f} ms/step extra wall time; the rest is LIGGGHTS running slower "
+              "beside it (its fixes, and caches the coupling's arrays evicted)")
     runs = {key: trials[key][0] for key in trials}
     imports = runs["n1"].get("worker_imports", {})
     print(f"coupled worker: numba loaded {imports.get('numba')}, pandas loaded "

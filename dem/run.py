@@ -200,6 +200,8 @@ class _InRunHooks:
         self.stage_start_step = 0
         self.last_step = None
         self.dt_s = engine.dt_s
+        self.wall_s = 0.0                           # time spent in the hooks (summary)
+        self.calls = 0
         engine.on_step = self
 
     def begin(self, hooks, stage_start_step):
@@ -220,7 +222,10 @@ class _InRunHooks:
             return
         for hook, interval in self.active:
             if k % interval == 0:
+                t0 = time.perf_counter()
                 hook.after_steps(self.engine, step, step * self.dt_s)
+                self.wall_s += time.perf_counter() - t0
+                self.calls += 1
 
 
 def _in_run(hook) -> bool:
@@ -572,6 +577,8 @@ def run_section_inprocess(cfg: SectionConfig, run_dir, *, cache_dir=None, use_ca
                        "blocked": deck.blocked_steps}
         summary["particle_steps_per_s"] = {k: engine.natoms * stage_steps[k] / v
                                            for k, v in wall.items() if v > 0}
+        if in_run is not None:
+            summary["in_run_hooks"] = {"calls": in_run.calls, "wall_s": in_run.wall_s}
         if checkpointer is not None:
             summary["checkpoints"] = {"interval_steps": checkpointer.interval_steps,
                                       "written": checkpointer.n_written}
