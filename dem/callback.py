@@ -16,12 +16,13 @@ a hash of its source and of the LIGGGHTS library it links. Without a C++ compile
 headers, :func:`load_shim` returns None (with the reason in :func:`shim_error`) and dem drives
 its hooks with ``run N`` chunks, as before: slower, same physics.
 
-What the fix does with its own force array: ``pf/callback 1 1`` adds ``fexternal`` to every
-bead's force every step. granpipe's forces go through their own fixes (the air coupling's
-``couple/cfd/force/implicit``), so the trampoline (:class:`dem.engine.Engine`) keeps
-``fexternal`` at zero: it zeroes the array whenever LIGGGHTS reallocates it (the array is
-created uninitialised and grows with the atom arrays; rows migrating between ranks carry their
-zeros with them).
+What the fix does with its own force array: ``pf/callback Ncall Napply`` adds ``fexternal`` to
+every bead's force every Napply steps. granpipe's forces go through their own fixes (the air
+coupling's ``couple/cfd/force/implicit``), so dem asks for Napply = 10⁹ (the sweep would cost
+≈ 1 % of a dense step for nothing), and the trampoline (:class:`dem.engine.Engine`) keeps
+``fexternal`` at zero anyway: it zeroes the array whenever LIGGGHTS reallocates it (the array
+is created uninitialised and grows with the atom arrays; rows migrating between ranks carry
+their zeros with them).
 
 When LIGGGHTS calls it: from ``post_force`` of every step (after the pair forces, before the
 second velocity half-step: positions at the step's end time t, velocities at t − dt/2), and once more in the

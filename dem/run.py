@@ -185,14 +185,16 @@ class _OutletSampler:
 class _InRunHooks:
     """Calls the stage's ``in_run`` hooks from inside LIGGGHTS' runs (:mod:`dem.callback`).
 
-    One ``fix external pf/callback 1 1`` calls :meth:`__call__` from every step's
+    One ``fix external pf/callback 1 …`` calls :meth:`__call__` from every step's
     ``post_force``; a hook is called when its own interval has elapsed since the stage started,
     the same schedule as the chunked loop, but without a ``run`` per refresh. Inside a step,
     positions are those of the step's end time t and velocities those at t − dt/2.
     """
 
     FIX_ID = "granpipe_in_run"
-    COMMAND = f"fix {FIX_ID} all external pf/callback 1 1"
+    # called every step; its own (zero) force array applied only every 10⁹ steps: adding
+    # 30k zeros to the forces every step would cost ≈ 1 % of a dense section's step
+    COMMAND = f"fix {FIX_ID} all external pf/callback 1 1000000000"
 
     def __init__(self, engine):
         self.engine = engine

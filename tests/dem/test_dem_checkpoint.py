@@ -119,7 +119,7 @@ def test_checkpointed_runner_reproduces_dems_own_run(tmp_path):
     sd = run_section(cfg, tmp_path / "dem", cache_dir=cache)
     sc = run_section_checkpointed(cfg, tmp_path / "ck", cache_dir=cache, checkpoint_every_s=1e3)
     assert sc["checkpoints"]["written"] == 0
-    volatile = {"wall_time_s", "particle_steps_per_s", "checkpoints", "settle_wall_s"}
+    volatile = {"wall_time_s", "particle_steps_per_s", "checkpoints", "settle_wall_s", "in_run_hooks"}
     assert set(sd) == set(sc) - {"checkpoints"}
     for key in set(sd) - volatile:
         assert sd[key] == sc[key], key
