@@ -8,7 +8,12 @@ Prints:
 - one exact binning pass, one per-bead force split and one air solve on that bed, against a
   plain numpy linear-hat binning of the same beads.
 
-Usage: ``python3 benchmarks/coupling.py [--steps 600] [--rounds 3] [--section-length-m 0.02]``.
+- the same two ratios measured inside one run each (the refresh on and off in alternate
+  blocks; the median ratio of adjacent blocks), immune to the drift of a shared VM's speed,
+  which moves the separate-runs ratios by several %.
+
+Usage: ``python3 benchmarks/coupling.py [--steps 600] [--rounds 3] [--section-length-m 0.02]
+[--same-run-steps 4000] [--block-steps 100]``.
 The first run settles and caches the bed (minutes); later runs reuse it.
 """
 from __future__ import annotations
@@ -79,12 +84,40 @@ def kernel_timings(run_dir, bin_width_m=0.525e-3, repeats=200):
             "numpy_linear_hat_s": t_hat, "force_split_s": t_split, "air_step_s": t_air}
 
 
+def same_run(cfg, out, args):
+    """N = 1 and N = 10 measured inside one run each: the refresh alternates on and off in
+    blocks, and the ratio of mean step times is taken within each adjacent pair of blocks
+    (coupling.benchrun.block_ratios). This is the robust figure on a machine whose speed
+    drifts; the force fixes run in both halves, their cost is the separate-runs figure."""
+    from coupling.benchrun import block_ratios
+    from dem.worker import call_in_worker
+
+    block = args.block_steps
+    cfg = {k: dict(v) for k, v in cfg.items()}
+    cfg["protocol"]["static_s"] = args.same_run_steps * cfg["protocol"]["flow_s"]
+    for interval in (1, 10):
+        run_dir = out / f"same_run_n{interval}"
+        s = call_in_worker("coupling.benchrun:same_run_child", cfg, str(run_dir),
+                           {"coupling_interval_steps": interval}, block,
+                           log_files=(run_dir / "log.liggghts",))
+        clock = s["step_clock"]
+        r = block_ratios(clock["steps"], clock["stamps_s"], s["first_step"], block)
+        q1, med, q3 = np.percentile(r, [25, 50, 75])
+        target = 1.10 if interval == 1 else 1.02
+        print(f"[same run] N={interval}: refresh on / off {med:.3f} (median of {r.size} pairs of "
+              f"{block}-step blocks, quartiles {q1:.3f}–{q3:.3f}; target <= {target}: "
+              f"{'met' if med <= target else 'NOT met'} before the fixes' own cost above)")
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=600, help="plugged-stage steps per run")
     ap.add_argument("--section-length-m", type=float, default=20e-3)
     ap.add_argument("--rounds", type=int, default=3, help="interleaved rounds (best of)")
     ap.add_argument("--out", default=None, help="directory for the run directories")
+    ap.add_argument("--same-run-steps", type=int, default=4000,
+                    help="steps of each same-run on/off measurement")
+    ap.add_argument("--block-steps", type=int, default=100, help="steps per on or off block")
     args = ap.parse_args(argv)
 
     from coupling.native import ensure_built
@@ -152,6 +185,7 @@ def main(argv=None):
         mem = runs[key]["memory"]["max_rss_kib"] / base_mem
         print(f"peak memory {key.upper()}: {runs[key]['memory']['max_rss_kib'] / 1024:.0f} MiB vs "
               f"{base_mem / 1024:.0f} MiB, ratio {mem:.3f} (target <= 1.5: {'met' if mem <= 1.5 else 'NOT met'})")
+    same_run(cfg, out, args)
     k = kernel_timings(out / "n1_0")
     print(f"kernels on {k['n_beads']} beads, {k['n_bins']} bins: exact binning {k['exact_binning_s'] * 1e3:.3f} ms, "
           f"numpy linear-hat {k['numpy_linear_hat_s'] * 1e3:.3f} ms "
