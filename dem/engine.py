@@ -12,7 +12,7 @@ whenever LIGGGHTS sorts them — ``ids()`` is the only stable key (index by it, 
 Units are LIGGGHTS ``units si``: m, s, kg, N. Axis convention: see :mod:`dem.geometry`
 (z up, gravity −z, outlet at the bottom).
 
-In-run callbacks: a ``fix ID group external pf/callback N 1`` issued through :meth:`Engine.command`
+In-run callbacks: a ``fix ID group external pf/callback N Napply`` issued through :meth:`Engine.command`
 is wired at once to this engine's trampoline (:mod:`dem.callback` builds the shim that makes
 that possible), which calls :attr:`Engine.on_step` ``(step)`` from inside the ``run`` — every N
 steps, plus once in each run's setup — and keeps the fix's own force array at zero. An
@@ -35,11 +35,7 @@ import numpy as np
 
 from dem.library import LIBRARY_NAME, Library
 
-__all__ = ["Engine", "StepCallbackError"]
-
-
-class StepCallbackError(RuntimeError):
-    """The in-run callback failed without an exception of its own (should not happen)."""
+__all__ = ["Engine"]
 
 # First words of commands after which the next run must set up again (`pre yes`).
 _SETUP_CHANGING = frozenset({
