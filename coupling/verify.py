@@ -168,7 +168,7 @@ class FrontTracker:
                 "beads_per_group": self.count.tolist()}
 
 
-def _verify_child(cfg_mapping, run_dir, air_mapping, options, cache_dir=None):
+def _verify_child(cfg_mapping, run_dir, air_mapping, options, cache_dir=None, progress=None):
     """Worker side of one verify run: builds the hooks, runs dem's protocol, returns summary."""
     from dem.config import config_from_mapping
     from dem.run import run_section_inprocess
@@ -184,7 +184,7 @@ def _verify_child(cfg_mapping, run_dir, air_mapping, options, cache_dir=None):
         hooks.append(TracingAirCoupling(params, cfg, initial, record=True))
     if options.get("track_front"):
         hooks.append(FrontTracker(cfg, options.get("track_interval_steps", 4)))
-    return run_section_inprocess(cfg, run_dir, cache_dir=cache_dir, hooks=hooks)
+    return run_section_inprocess(cfg, run_dir, cache_dir=cache_dir, hooks=hooks, progress=progress)
 
 
 def _run(cfg_mapping, run_dir, air_mapping, options, progress_label, cache_dir=None):
@@ -193,11 +193,14 @@ def _run(cfg_mapping, run_dir, air_mapping, options, progress_label, cache_dir=N
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
+    from dem.cli import _progress_printer
+
     print(f"granpipe verify: {progress_label} …", file=sys.stderr, flush=True)
+    # the stage progress bar too: settling a verify bed from scratch takes many minutes
     out = call_in_worker(_verify_child, cfg_mapping, str(run_dir), air_mapping, options,
-                         cache_dir=cache_dir,
+                         cache_dir=cache_dir, progress=_progress_printer(),
                          log_files=(run_dir / "log.liggghts", run_dir / "screen.txt"))
-    print(f"granpipe verify: {progress_label} done in {time.perf_counter() - t0:.1f} s",
+    print(f"\ngranpipe verify: {progress_label} done in {time.perf_counter() - t0:.1f} s",
           file=sys.stderr, flush=True)
     return out
 
