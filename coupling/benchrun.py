@@ -6,24 +6,21 @@ bed can be compared.
 """
 from __future__ import annotations
 
+from dem.hooks import PassiveHook
+
 __all__ = ["PeakMemory", "FixesOnly", "StepClock", "toggled_air_coupling", "bench_child",
            "same_run_child", "block_ratios"]
 
 
-class PeakMemory:
+class PeakMemory(PassiveHook):
     """Hook that only measures: the worker's peak RSS, and the CPU time (user + sys, less
     sensitive than wall time to other jobs on a shared machine) and wall time from the start of
     the first hooked stage to the end. Its interval is huge, so it adds no run chunks."""
 
     name = "memory"
-    stages = frozenset({"static", "flow", "blocked"})
-    interval_steps = 10 ** 9
 
     def __init__(self, section_config=None):
         pass
-
-    def commands(self):
-        return []
 
     def start(self, engine, time_s, run_dir):
         import resource
@@ -35,9 +32,6 @@ class PeakMemory:
         self._step0 = engine.step
         self._natoms = engine.natoms
 
-    def after_steps(self, engine, step, time_s):
-        pass
-
     def finish(self, run_dir):
         import resource
         import time
@@ -47,14 +41,13 @@ class PeakMemory:
                 "wall_s": time.perf_counter() - self._wall0, "natoms": self._natoms}
 
 
-class FixesOnly:
+class FixesOnly(PassiveHook):
     """Issues the air hook's LIGGGHTS commands (the compiled CFD-coupling force fix) and is
     called from inside the run every step like the air hook, doing nothing: isolates the
     per-step cost of the force path and of the in-run callback (dem/callback.py), without the
     coupling's Python work. Without the callback shim dem would call it with `run 1` chunks."""
 
     name = "fixes_only"
-    stages = frozenset({"static", "flow", "blocked"})
     interval_steps = 1
     in_run = True
 
@@ -62,15 +55,6 @@ class FixesOnly:
         from coupling.hook import AirCoupling
 
         return AirCoupling.commands(None)
-
-    def start(self, engine, time_s, run_dir):
-        pass
-
-    def after_steps(self, engine, step, time_s):
-        pass
-
-    def finish(self, run_dir):
-        return {}
 
 
 def bench_child(cfg_mapping, run_dir, air_mapping):
@@ -94,7 +78,7 @@ def bench_child(cfg_mapping, run_dir, air_mapping):
     return run_section_inprocess(cfg, run_dir, hooks=hooks)
 
 
-class StepClock:
+class StepClock(PassiveHook):
     """In-run hook called every step, after the other hooks: the wall time of every step
     (LIGGGHTS' step plus the hooks called in it), s, with its step number."""
 
@@ -105,12 +89,6 @@ class StepClock:
 
     def __init__(self):
         self.steps, self.stamps = [], []
-
-    def commands(self):
-        return []
-
-    def start(self, engine, time_s, run_dir):
-        pass
 
     def after_steps(self, engine, step, time_s):
         import time

@@ -503,26 +503,18 @@ def _build_entry(path: str, expected_key: str) -> int:
     return 0
 
 
-class WorkerImports:
+from dem.hooks import PassiveHook  # noqa: E402 — stdlib-only module, after the helpers above
+
+
+class WorkerImports(PassiveHook):
     """Diagnostic dem step hook (``hook_paths=("coupling.native:WorkerImports",)``): reports in
     the run summary, under ``"worker_imports"``, whether the worker process had numba, llvmlite
     or pandas loaded at the end of its stages and which kernel extension it loaded — the
     evidence that a coupled worker ran without numba's memory. Never called between stages."""
 
     name = "worker_imports"
-    stages = frozenset({"static", "flow", "blocked"})
-    interval_steps = 10 ** 9
 
     def __init__(self, section_config=None):
-        pass
-
-    def commands(self):
-        return []
-
-    def start(self, engine, time_s, run_dir):
-        pass
-
-    def after_steps(self, engine, step, time_s):
         pass
 
     def finish(self, run_dir):

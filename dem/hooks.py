@@ -43,7 +43,8 @@ import importlib
 from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
 
-__all__ = ["StepHook", "load_object", "hook_name", "hook_stages", "DEFAULT_STAGES"]
+__all__ = ["StepHook", "PassiveHook", "load_object", "hook_name", "hook_stages",
+           "DEFAULT_STAGES"]
 
 DEFAULT_STAGES = frozenset({"static", "flow", "blocked"})
 
@@ -72,6 +73,27 @@ class StepHook(Protocol):
     def finish(self, run_dir: Path) -> dict:
         """Called once at the end; returns entries for summary.json."""
         ...
+
+
+class PassiveHook:
+    """Do-nothing defaults of the StepHook methods, for hooks that only watch or measure:
+    no commands, nothing to set up, never called between stages (a huge interval, so no run
+    chunks either), an empty summary entry. Subclasses override what they use."""
+
+    stages = DEFAULT_STAGES
+    interval_steps = 10 ** 9
+
+    def commands(self) -> list[str]:
+        return []
+
+    def start(self, engine, time_s, run_dir) -> None:
+        pass
+
+    def after_steps(self, engine, step, time_s) -> None:
+        pass
+
+    def finish(self, run_dir) -> dict:
+        return {}
 
 
 def load_object(dotted: str) -> Any:
