@@ -78,6 +78,18 @@ def _faces(p, rho, drho, w_face, k_bin, h, eta, top_kind, top_p, bot_kind, bot_p
     return flux, d_left, d_right
 
 
+def _density_and_faces(p, rho, drho, w_face_m_s, k_bin_m2, h_m, eta_pa_s, top_kind, top_p_pa,
+                       bot_kind, bot_p_pa, p_ref_pa, rho_ref_kg_m3, n_exp):
+    """Fill ρ(p) and dρ/dp (the equation of state inverted) in place, then the face fluxes
+    and their derivatives at that state (:func:`_faces`)."""
+    inv_n = 1.0 / n_exp
+    for j in range(p.shape[0]):
+        rho[j] = rho_ref_kg_m3 * (p[j] / p_ref_pa) ** inv_n
+        drho[j] = rho[j] * inv_n / p[j]
+    return _faces(p, rho, drho, w_face_m_s, k_bin_m2, h_m, eta_pa_s, top_kind, top_p_pa,
+                  bot_kind, bot_p_pa, p_ref_pa, rho_ref_kg_m3, n_exp)
+
+
 def air_step(mass_kg_m2, phi, w_face_m_s, k_bin_m2, dt_s, h_m, eta_pa_s, n_exp, p_ref_pa,
              rho_ref_kg_m3, top_kind, top_p_pa, bot_kind, bot_p_pa, n_iter):
     """Advance the air column by one implicit step.
@@ -116,7 +128,6 @@ def air_step(mass_kg_m2, phi, w_face_m_s, k_bin_m2, dt_s, h_m, eta_pa_s, n_exp, 
         Air mass flux through each face during the step, kg/(m² s), downward positive.
     """
     n = mass_kg_m2.shape[0]
-    inv_n = 1.0 / n_exp
     rho = np.empty(n)
     drho = np.empty(n)
     p = np.empty(n)
@@ -128,12 +139,9 @@ def air_step(mass_kg_m2, phi, w_face_m_s, k_bin_m2, dt_s, h_m, eta_pa_s, n_exp, 
     upper = np.empty(n)
     rhs = np.empty(n)
     for _ in range(n_iter):
-        for j in range(n):
-            rho[j] = rho_ref_kg_m3 * (p[j] / p_ref_pa) ** inv_n
-            drho[j] = rho[j] * inv_n / p[j]
-        flux, d_left, d_right = _faces(p, rho, drho, w_face_m_s, k_bin_m2, h_m, eta_pa_s,
-                                       top_kind, top_p_pa, bot_kind, bot_p_pa,
-                                       p_ref_pa, rho_ref_kg_m3, n_exp)
+        flux, d_left, d_right = _density_and_faces(
+            p, rho, drho, w_face_m_s, k_bin_m2, h_m, eta_pa_s, top_kind, top_p_pa, bot_kind,
+            bot_p_pa, p_ref_pa, rho_ref_kg_m3, n_exp)
         for j in range(n):
             # R_j = φ h ρ(p_j) − m_j + Δt (F_{j+1} − F_j); face j+1 has bin j on its left.
             rhs[j] = -(phi[j] * h_m * rho[j] - mass_kg_m2[j] + dt_s * (flux[j + 1] - flux[j]))
@@ -145,12 +153,9 @@ def air_step(mass_kg_m2, phi, w_face_m_s, k_bin_m2, dt_s, h_m, eta_pa_s, n_exp, 
             p[j] += delta[j]
             if p[j] <= 0.0:
                 p[j] = 1e-3 * p_ref_pa   # guard; the conservative update below decides
-    for j in range(n):
-        rho[j] = rho_ref_kg_m3 * (p[j] / p_ref_pa) ** inv_n
-        drho[j] = rho[j] * inv_n / p[j]
-    flux, d_left, d_right = _faces(p, rho, drho, w_face_m_s, k_bin_m2, h_m, eta_pa_s,
-                                   top_kind, top_p_pa, bot_kind, bot_p_pa,
-                                   p_ref_pa, rho_ref_kg_m3, n_exp)
+    flux, d_left, d_right = _density_and_faces(
+        p, rho, drho, w_face_m_s, k_bin_m2, h_m, eta_pa_s, top_kind, top_p_pa, bot_kind,
+        bot_p_pa, p_ref_pa, rho_ref_kg_m3, n_exp)
     mass_new = np.empty(n)
     p_new = np.empty(n)
     for j in range(n):
@@ -170,7 +175,8 @@ def face_gradients(p_pa, p_top_end_pa, p_bot_end_pa, h_m):
     return g
 
 
-JIT_OPTIONS = {"_thomas": {}, "_faces": {}, "air_step": {}, "face_gradients": {}}
+JIT_OPTIONS = {"_thomas": {}, "_faces": {}, "_density_and_faces": {}, "air_step": {},
+               "face_gradients": {}}
 
 NATIVE_SIGNATURES = {
     "air_step": (

@@ -37,6 +37,26 @@ def cap_volume(t, r):
     return _cap(t, r)
 
 
+def _upper_slot(lo, r, inv_h, bin_width_m, top_slot):
+    """(k, t) of a bead (2 r ≤ h) whose shallowest point is at depth ``lo``: the padded slot
+    k ∈ [0, n_bins + 1] of the shallower bin it touches, and the height t ∈ [0, 2 r] of its
+    cap above the face between slots k and k + 1."""
+    s = min(max(lo * inv_h + 1.0, 0.0), top_slot)
+    k = np.intp(s)                               # floor, s ≥ 0
+    return k, min(max(k * bin_width_m - lo, 0.0), 2.0 * r)
+
+
+def _lanes_to_bins(acc, n_bins):
+    """Sum the 4 interleaved (volume, momentum) accumulator lanes into the bins (pads dropped)."""
+    volume = np.zeros(n_bins)
+    momentum = np.zeros(n_bins)
+    for lane in range(4):
+        for j in range(n_bins):
+            volume[j] += acc[2 * lane, j + 1]
+            momentum[j] += acc[2 * lane + 1, j + 1]
+    return volume, momentum
+
+
 def bin_particles(x_m, v_m_s, radius_m, z_top_m, bin_width_m, n_bins, slot_out, lower_volume_out):
     """Particle volume and volume-weighted downward momentum per bin (beads with 2 r ≤ h).
 
@@ -81,9 +101,7 @@ def bin_particles(x_m, v_m_s, radius_m, z_top_m, bin_width_m, n_bins, slot_out, 
     for i in range(n):
         r = radius_m[i]
         lo = (z_top_m - x_m[i, 2]) - r          # depth of the bead's shallowest point
-        s = min(max(lo * inv_h + 1.0, 0.0), top_slot)
-        k = np.intp(s)                           # floor, s ≥ 0
-        t = min(max(k * bin_width_m - lo, 0.0), 2.0 * r)
+        k, t = _upper_slot(lo, r, inv_h, bin_width_m, top_slot)
         slot_out[i] = k
         lower_volume_out[i] = _PI_3 * t * t * (3.0 * r - t)
     # Pass 2: scatter into 4 interleaved accumulators (breaks store-to-load dependencies
@@ -101,13 +119,7 @@ def bin_particles(x_m, v_m_s, radius_m, z_top_m, bin_width_m, n_bins, slot_out, 
         acc[lane, k + 1] += v_lower
         acc[lane + 1, k] += v_upper * v_down
         acc[lane + 1, k + 1] += v_lower * v_down
-    volume = np.zeros(n_bins)
-    momentum = np.zeros(n_bins)
-    for lane in range(4):
-        for j in range(n_bins):
-            volume[j] += acc[2 * lane, j + 1]
-            momentum[j] += acc[2 * lane + 1, j + 1]
-    return volume, momentum
+    return _lanes_to_bins(acc, n_bins)
 
 
 def bin_particles_and_faces(x_m, v_m_s, radius_m, z_top_m, bin_width_m, n_bins, slot_out,
@@ -124,9 +136,7 @@ def bin_particles_and_faces(x_m, v_m_s, radius_m, z_top_m, bin_width_m, n_bins, 
     for i in range(n):
         r = radius_m[i]
         lo = (z_top_m - x_m[i, 2]) - r
-        s = min(max(lo * inv_h + 1.0, 0.0), top_slot)
-        k = np.intp(s)
-        t = min(max(k * bin_width_m - lo, 0.0), 2.0 * r)
+        k, t = _upper_slot(lo, r, inv_h, bin_width_m, top_slot)
         v_upper = _PI_3 * t * t * (3.0 * r - t)
         slot_out[i] = k
         lower_volume_out[i] = v_upper
@@ -140,12 +150,7 @@ def bin_particles_and_faces(x_m, v_m_s, radius_m, z_top_m, bin_width_m, n_bins, 
         cut = math.pi * t * (2.0 * r - t)
         face[0, k] += cut
         face[1, k] += cut * v_down
-    volume = np.zeros(n_bins)
-    momentum = np.zeros(n_bins)
-    for lane in range(4):
-        for j in range(n_bins):
-            volume[j] += acc[2 * lane, j + 1]
-            momentum[j] += acc[2 * lane + 1, j + 1]
+    volume, momentum = _lanes_to_bins(acc, n_bins)
     return volume, momentum, face[0, :n_bins + 1].copy(), face[1, :n_bins + 1].copy()
 
 
@@ -215,6 +220,16 @@ def max_two_bins(radius_m, bin_width_m):
     return True
 
 
+def _overlapped_bins(depth, r, inv_h, n_bins):
+    """(j0, j1): the first and last bins a bead of radius r at ``depth`` overlaps, clipped to
+    the column; j0 > j1 when it overlaps none."""
+    j0 = int(math.floor((depth - r) * inv_h))
+    j1 = int(math.floor((depth + r) * inv_h))
+    if j1 < 0 or j0 >= n_bins:
+        return 1, 0
+    return max(j0, 0), min(j1, n_bins - 1)
+
+
 def bin_particles_general(x_m, v_m_s, radius_m, z_top_m, bin_width_m, n_bins):
     """Reference version of :func:`bin_particles` for any radius (a loop over every bin a bead
     overlaps). Same arguments without the outputs; same returns."""
@@ -225,12 +240,7 @@ def bin_particles_general(x_m, v_m_s, radius_m, z_top_m, bin_width_m, n_bins):
         r = radius_m[i]
         depth = z_top_m - x_m[i, 2]
         lo = depth - r
-        j0 = int(math.floor(lo * inv_h))
-        j1 = int(math.floor((depth + r) * inv_h))
-        if j1 < 0 or j0 >= n_bins:
-            continue
-        j0 = max(j0, 0)
-        j1 = min(j1, n_bins - 1)
+        j0, j1 = _overlapped_bins(depth, r, inv_h, n_bins)
         v_down = -v_m_s[i, 2]
         below = _cap(j0 * bin_width_m - lo, r)
         for j in range(j0, j1 + 1):
@@ -251,20 +261,16 @@ def split_to_particles_general(x_m, radius_m, z_top_m, bin_width_m, coef_a, coef
         r = radius_m[i]
         depth = z_top_m - x_m[i, 2]
         lo = depth - r
-        j0 = int(math.floor(lo * inv_h))
-        j1 = int(math.floor((depth + r) * inv_h))
+        j0, j1 = _overlapped_bins(depth, r, inv_h, n_bins)
         acc_a = 0.0
         acc_b = 0.0
-        if j1 >= 0 and j0 < n_bins:
-            j0 = max(j0, 0)
-            j1 = min(j1, n_bins - 1)
-            below = _cap(j0 * bin_width_m - lo, r)
-            for j in range(j0, j1 + 1):
-                above = _cap((j + 1) * bin_width_m - lo, r)
-                vij = above - below
-                acc_a += vij * coef_a[j]
-                acc_b += vij * coef_b[j]
-                below = above
+        below = _cap(j0 * bin_width_m - lo, r)
+        for j in range(j0, j1 + 1):
+            above = _cap((j + 1) * bin_width_m - lo, r)
+            vij = above - below
+            acc_a += vij * coef_a[j]
+            acc_b += vij * coef_b[j]
+            below = above
         out_a[i] = acc_a
         out_b[i] = acc_b
 
@@ -272,6 +278,9 @@ def split_to_particles_general(x_m, radius_m, z_top_m, bin_width_m, coef_a, coef
 _FAST = {"fastmath": True, "boundscheck": False}
 JIT_OPTIONS = {
     "_cap": {"inline": "always"},
+    "_overlapped_bins": {"inline": "always"},
+    "_upper_slot": {"inline": "always"},
+    "_lanes_to_bins": {},
     "cap_volume": {},
     "bin_particles": _FAST,
     "bin_particles_and_faces": _FAST,
