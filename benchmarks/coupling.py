@@ -169,8 +169,8 @@ def main(argv=None):
                   f"median of the {args.rounds} rounds' own ratios {paired:.3f}")
     for key in ("n1", "n10"):
         # the hook's own time (timed inside the run) against the whole step's extra time
-        hook_ms = min(t["in_run_hooks"]["wall_s"] for t in trials[key] if "in_run_hooks" in t) \
-            * 1e3 / steps if all("in_run_hooks" in t for t in trials[key]) else float("nan")
+        walls = [t["in_run_hooks"]["wall_s"] for t in trials[key] if "in_run_hooks" in t]
+        hook_ms = min(walls) * 1e3 / steps if len(walls) == len(trials[key]) else float("nan")
         extra_ms = (per_step(key, "wall_s") - per_step("uncoupled", "wall_s")) * 1e3
         print(f"{key.upper()}: the coupling's own work {hook_ms:.3f} ms/step (best round) of "
               f"{extra_ms:.3f} ms/step extra wall time; the rest is LIGGGHTS running slower "

@@ -191,8 +191,6 @@ def csv_text(table) -> str:
     importing pandas in the DEM worker (≈ 66 MiB of resident memory for one small table;
     benchmarks/coupling.py)."""
     names = list(table)
-    if not names:
-        return "\n"
     cells = np.stack([np.char.mod("%.9g", np.asarray(table[k], dtype=float)) for k in names], axis=1)
     cells[cells == "nan"] = ""
     return "\n".join([",".join(names)] + [",".join(row) for row in cells]) + "\n"

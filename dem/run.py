@@ -303,12 +303,6 @@ def _run_stage(engine, stage, n_steps, hooks, samplers, clock, progress_steps, r
     return time.perf_counter() - t_wall
 
 
-def _mpi_min():
-    from mpi4py import MPI
-
-    return MPI.MIN
-
-
 def _settle(engine, deck: Deck, hooks, clock, run_dir, started):
     """Settle loop identical to the file deck's: run chunk, test vrms after min checks."""
     active = [h for h in hooks if "settle" in hook_stages(h)]
@@ -436,10 +430,11 @@ def run_section_inprocess(cfg: SectionConfig, run_dir, *, cache_dir=None, use_ca
     with Engine(run_dir / "log.liggghts", comm=comm) as engine:
         clock = _Clock(progress, deck.n_beads)
         # hooks refreshed inside the runs when the callback shim is available (dem/callback.py)
-        use_in_run = (any(_in_run(h) for h in hooks) and os.environ.get(IN_RUN_ENV, "1") != "0"
+        wants_in_run = any(_in_run(h) for h in hooks)
+        use_in_run = (wants_in_run and os.environ.get(IN_RUN_ENV, "1") != "0"
                       and engine.step_callbacks_available())
-        if comm is not None and any(_in_run(h) for h in hooks):
-            use_in_run = bool(comm.allreduce(int(use_in_run), op=_mpi_min()))   # all or none
+        if wants_in_run and nprocs > 1:    # all ranks in-run, or none
+            use_in_run = engine.allreduce_sum(int(use_in_run)) == nprocs
         if ck is None:
             cache_dir_ = Path(cache_dir) if cache_dir else default_cache_dir()
             key = cfg.packing_key({"deck_version": DECK_VERSION, "nprocs": nprocs})
