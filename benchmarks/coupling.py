@@ -1,19 +1,20 @@
 """Speed of the air coupling (issue 4 targets), measured against a baseline in the same run.
 
 Prints:
-- coupled / uncoupled wall time of the plugged dense stage of the default 20 mm section
-  (≈ 29k beads, same cached bed, same number of steps): target ≤ 1.10 with the fields
-  refreshed every step (N = 1), ≤ 1.02 at N = 10;
+- coupled / uncoupled time per step of the plugged dense stage of the default 20 mm section
+  (≈ 30k beads, same cached bed), measured INSIDE ONE RUN: the coupling (refresh and force)
+  is switched on and off in alternate blocks of ``--block-steps`` steps and the median of the
+  adjacent blocks' ratios is taken. Target ≤ 1.10 with the fields refreshed every step
+  (N = 1), ≤ 1.02 at N = 10. This is the headline figure: this VM's speed wanders by tens of
+  % within seconds, which the separate runs below cannot average out;
+- the same ratios from separate interleaved runs (best round against best round, and the
+  median of each round's own ratio), and a run with the force fix but no coupling work;
 - peak memory (max RSS of the worker process) coupled / uncoupled: target ≤ 1.5;
 - one exact binning pass, one per-bead force split and one air solve on that bed, against a
   plain numpy linear-hat binning of the same beads.
 
-- the same two ratios measured inside one run each (the refresh on and off in alternate
-  blocks; the median ratio of adjacent blocks), immune to the drift of a shared VM's speed,
-  which moves the separate-runs ratios by several %.
-
 Usage: ``python3 benchmarks/coupling.py [--steps 600] [--rounds 3] [--section-length-m 0.02]
-[--same-run-steps 4000] [--block-steps 100]``.
+[--same-run-steps 6000] [--block-steps 10] [--same-run-only]``.
 The first run settles and caches the bed (minutes); later runs reuse it.
 """
 from __future__ import annotations
@@ -85,10 +86,11 @@ def kernel_timings(run_dir, bin_width_m=0.525e-3, repeats=200):
 
 
 def same_run(cfg, out, args):
-    """N = 1 and N = 10 measured inside one run each: the refresh alternates on and off in
-    blocks, and the ratio of mean step times is taken within each adjacent pair of blocks
-    (coupling.benchrun.block_ratios). This is the robust figure on a machine whose speed
-    drifts; the force fixes run in both halves, their cost is the separate-runs figure."""
+    """N = 1 and N = 10 measured inside one run each: the coupling (refresh and force) is
+    switched on and off in alternate blocks, and the ratio of mean step times is taken within
+    each adjacent pair of blocks (coupling.benchrun.block_ratios). This is the robust figure on
+    a machine whose speed drifts. Off, the only coupling work left is two calls per step into
+    Python (the step clock and the idle hook), which makes the ratio ≈ 0.1 % too small."""
     from coupling.benchrun import block_ratios
     from dem.worker import call_in_worker
 
@@ -104,9 +106,11 @@ def same_run(cfg, out, args):
         r = block_ratios(clock["steps"], clock["stamps_s"], s["first_step"], block)
         q1, med, q3 = np.percentile(r, [25, 50, 75])
         target = 1.10 if interval == 1 else 1.02
-        print(f"[same run] N={interval}: refresh on / off {med:.3f} (median of {r.size} pairs of "
-              f"{block}-step blocks, quartiles {q1:.3f}–{q3:.3f}; target <= {target}: "
-              f"{'met' if med <= target else 'NOT met'} before the fixes' own cost above)")
+        what = ("refresh and force" if s["force_switched"]
+                else "refresh only (implicit force fix: its cost is the separate-runs figure)")
+        print(f"[same run] N={interval}: coupled / uncoupled {med:.3f} ({what} switched; median "
+              f"of {r.size} pairs of {block}-step blocks, quartiles {q1:.3f}–{q3:.3f}; target "
+              f"<= {target}: {'met' if med <= target else 'NOT met'})")
 
 
 def main(argv=None):
@@ -115,9 +119,12 @@ def main(argv=None):
     ap.add_argument("--section-length-m", type=float, default=20e-3)
     ap.add_argument("--rounds", type=int, default=3, help="interleaved rounds (best of)")
     ap.add_argument("--out", default=None, help="directory for the run directories")
-    ap.add_argument("--same-run-steps", type=int, default=4000,
+    ap.add_argument("--same-run-steps", type=int, default=6000,
                     help="steps of each same-run on/off measurement")
-    ap.add_argument("--block-steps", type=int, default=100, help="steps per on or off block")
+    ap.add_argument("--block-steps", type=int, default=10,
+                    help="steps per on or off block (a multiple of 10: N = 10 refreshes once a block)")
+    ap.add_argument("--same-run-only", action="store_true",
+                    help="only the same-run on/off measurement (no separate runs, no memory)")
     args = ap.parse_args(argv)
 
     from coupling.native import ensure_built
@@ -133,11 +140,14 @@ def main(argv=None):
                       "thermo_interval_s": 1.0}}
     print(f"benchmark: {args.steps} plugged steps per run, section {args.section_length_m * 1e3:g} mm "
           f"(run dirs in {out})", file=sys.stderr, flush=True)
+    same_run(cfg, out, args)
+    if args.same_run_only:
+        return 0
     # Rounds of interleaved runs, best of each (the minimum is the run least disturbed by
     # other processes on a shared machine; interleaving spreads slow drifts over all configs).
     configs = (("uncoupled", None, "uncoupled"), ("n1", {"coupling_interval_steps": 1}, "coupled N=1"),
                ("n10", {"coupling_interval_steps": 10}, "coupled N=10"),
-               ("fixes", "fixes_only", "fixes + empty callback"))
+               ("fixes", "fixes_only", "force fix, no coupling work"))
     trials = {key: [] for key, _, _ in configs}
     for r in range(args.rounds):
         # every other round in reverse order: a drift of the machine's speed within a round
@@ -157,8 +167,8 @@ def main(argv=None):
         times = [t["memory"][what] / steps for t in trials["uncoupled"]]
         print(f"[{what[:-2]}] uncoupled {base * 1e3:.3f} ms/step (rounds spread "
               f"{(max(times) / min(times) - 1) * 100:.1f} %)")
-        print(f"[{what[:-2]}] force fixes + an empty in-run callback every step (no coupling "
-              f"work): {per_step('fixes', what) * 1e3:.3f} ms/step, ratio {per_step('fixes', what) / base:.3f}")
+        print(f"[{what[:-2]}] the force fix with zero fields and the in-run dispatcher (no "
+              f"coupling work): {per_step('fixes', what) * 1e3:.3f} ms/step, ratio {per_step('fixes', what) / base:.3f}")
         for key, target in (("n1", 1.10), ("n10", 1.02)):
             ratio = per_step(key, what) / base
             # the same ratio within each round, where the runs are minutes apart at most
@@ -185,7 +195,6 @@ def main(argv=None):
         mem = runs[key]["memory"]["max_rss_kib"] / base_mem
         print(f"peak memory {key.upper()}: {runs[key]['memory']['max_rss_kib'] / 1024:.0f} MiB vs "
               f"{base_mem / 1024:.0f} MiB, ratio {mem:.3f} (target <= 1.5: {'met' if mem <= 1.5 else 'NOT met'})")
-    same_run(cfg, out, args)
     k = kernel_timings(out / "n1_0")
     print(f"kernels on {k['n_beads']} beads, {k['n_bins']} bins: exact binning {k['exact_binning_s'] * 1e3:.3f} ms, "
           f"numpy linear-hat {k['numpy_linear_hat_s'] * 1e3:.3f} ms "

@@ -42,7 +42,7 @@ class PeakMemory(PassiveHook):
 
 
 class FixesOnly(PassiveHook):
-    """Issues the air hook's LIGGGHTS commands (the compiled CFD-coupling force fix) and is
+    """Issues the air hook's LIGGGHTS commands (its compiled force fix, with zero fields) and is
     called from inside the run every step like the air hook, doing nothing: isolates the
     per-step cost of the force path and of the in-run callback (dem/callback.py), without the
     coupling's Python work. Without the callback shim dem would call it with `run 1` chunks."""
@@ -51,10 +51,20 @@ class FixesOnly(PassiveHook):
     interval_steps = 1
     in_run = True
 
-    def commands(self):
-        from coupling.hook import AirCoupling
+    def __init__(self):
+        self.native_force = False
 
-        return AirCoupling.commands(None)
+    def commands(self):
+        from coupling.hook import air_force_commands, native_force_available
+
+        self.native_force = native_force_available()
+        return air_force_commands(self.native_force)
+
+    def after_commands(self, engine):
+        from coupling.hook import bind_air_force
+
+        if self.native_force:
+            bind_air_force(engine)
 
 
 def bench_child(cfg_mapping, run_dir, air_mapping):
@@ -80,41 +90,60 @@ def bench_child(cfg_mapping, run_dir, air_mapping):
 
 class StepClock(PassiveHook):
     """In-run hook called every step, after the other hooks: the wall time of every step
-    (LIGGGHTS' step plus the hooks called in it), s, with its step number."""
+    (LIGGGHTS' step plus the hooks called in it), s, with its step number. With ``toggle`` (a
+    :func:`toggled_air_coupling` hook) it also switches the coupling on and off in alternate
+    blocks of ``block_steps`` steps (on first), deciding at step k − 1 for step k, so step k's
+    refresh and force are both on or both off."""
 
     name = "step_clock"
     stages = frozenset({"static"})
     interval_steps = 1
     in_run = True
 
-    def __init__(self):
-        self.steps, self.stamps = [], []
+    def __init__(self, toggle=None, block_steps=100):
+        self.steps, self.stamps, self.cpu_stamps = [], [], []
+        self.toggle, self.block_steps = toggle, int(block_steps)
+        self.first_step = None
+
+    def start(self, engine, time_s, run_dir):
+        self.first_step = engine.step + 1
 
     def after_steps(self, engine, step, time_s):
         import time
 
         self.steps.append(int(step))
         self.stamps.append(time.perf_counter())
+        self.cpu_stamps.append(time.thread_time())
+        if self.toggle is not None:
+            block = (int(step) + 1 - self.first_step) // self.block_steps
+            self.toggle.set_coupled(engine, block % 2 == 0)
 
     def finish(self, run_dir):
-        return {"steps": self.steps, "stamps_s": self.stamps}
+        return {"steps": self.steps, "stamps_s": self.stamps, "cpu_stamps_s": self.cpu_stamps,
+                "first_step": self.first_step}
 
 
-def toggled_air_coupling(air_params, section_config, block_steps):
-    """An AirCoupling whose refresh is on and off in alternate blocks of ``block_steps`` steps
-    (on first): the same run then holds coupled and uncoupled steps side by side, a few
-    hundred milliseconds apart, immune to the drift of a shared machine's speed. Off, the
-    last fields keep acting (the force fixes' own cost is the same on and off)."""
-    from coupling.hook import AirCoupling
+def toggled_air_coupling(air_params, section_config):
+    """An AirCoupling that :class:`StepClock` switches off and on inside one run: off, it
+    neither refreshes nor (with the compiled linear force, coupling/hook.py) applies its
+    force, so the same run holds coupled and uncoupled steps side by side, a few hundred
+    milliseconds apart, immune to the drift of a shared machine's speed. With LIGGGHTS'
+    implicit fix instead, only the refresh is switched (that fix cannot be switched off
+    inside a run): the figure then leaves out the force's own cost."""
+    from coupling.hook import FORCE_FIX, AirCoupling
 
     class ToggledAirCoupling(AirCoupling):
-        def after_steps(self, engine, step, time_s):
-            if ((step - self.first_step) // block_steps) % 2 == 0:
-                super().after_steps(engine, step, time_s)
+        coupled = True
 
-        def start(self, engine, time_s, run_dir):
-            self.first_step = engine.step + 1
-            super().start(engine, time_s, run_dir)
+        def set_coupled(self, engine, on):
+            if on != self.coupled:
+                self.coupled = on
+                if self.native_force:
+                    engine.enable_linear_force(FORCE_FIX, on)
+
+        def after_steps(self, engine, step, time_s):
+            if self.coupled:
+                super().after_steps(engine, step, time_s)
 
     return ToggledAirCoupling(air_params, section_config, record=False)
 
@@ -126,16 +155,17 @@ def same_run_child(cfg_mapping, run_dir, air_mapping, block_steps):
     from dem.run import run_section_inprocess
 
     cfg = config_from_mapping(cfg_mapping)
-    hooks = [toggled_air_coupling(AirParams.from_mapping(air_mapping), cfg, block_steps),
-             StepClock()]
-    s = run_section_inprocess(cfg, run_dir, hooks=hooks)
+    air = toggled_air_coupling(AirParams.from_mapping(air_mapping), cfg)
+    clock = StepClock(toggle=air, block_steps=block_steps)
+    s = run_section_inprocess(cfg, run_dir, hooks=[air, clock])
     s["block_steps"] = int(block_steps)
-    s["first_step"] = hooks[0].first_step
+    s["first_step"] = clock.first_step
+    s["force_switched"] = bool(air.native_force)
     return s
 
 
 def block_ratios(steps, stamps_s, first_step, block_steps, skip=2):
-    """Per pair of adjacent blocks (refresh on, then off): mean step time on / off.
+    """Per pair of adjacent blocks (coupling on, then off): mean step time on / off.
 
     Step k's time is the stamp at k minus the stamp at k − 1. The first ``skip`` steps of each
     block are left out (the step that switches pays for the air advancing over the whole

@@ -7,30 +7,46 @@ Every ``coupling_interval_steps`` DEM steps :class:`AirCoupling`:
    (coupling/binning.py), summing over MPI ranks when ``engine.comm`` is set, so the same code
    runs with LIGGGHTS domain decomposition along z;
 2. advances the implicit compressible-Darcy air over the elapsed time (coupling/air.py);
-3. writes each bead's air force coefficients into the per-atom fields of LIGGGHTS' compiled
-   CFD-coupling force fix (coupling/forces.py): the explicit force ``dragforce`` = (0, 0, a_up)
-   (N) and the drag coefficient ``Ksl`` = b (N·s/m), with the air velocity field ``uf`` left
-   at 0, so LIGGGHTS adds F = a_up e_z − b v EVERY DEM step with the bead's current velocity;
+3. writes each bead's air force coefficients into two per-atom fields that LIGGGHTS applies
+   EVERY DEM step with the bead's current velocity: F = a e_z − b v, with the explicit force
+   a (N, z up) and the drag coefficient b (N·s/m) (coupling/forces.py);
 4. feeds the instruments (coupling/instruments.py).
 
 The air column runs from the top of the section (depth 0, z = z_section_top) down to the top
 of the cone (depth L, z = z_cone_top); its ``bin_width_m`` is adjusted to L / round(L/h) so the
 bins tile it exactly. Beads above the section (the recycling rain) or in the cone feel no air.
 
-LIGGGHTS commands issued::
+How LIGGGHTS applies the force, two ways to the same arithmetic:
 
-    fix air_coupling all couple/cfd couple_every 0 mpi
-    fix air_force all couple/cfd/force/implicit
+- **compiled linear force** (default, when dem's callback shim builds: dem/callback.py)::
 
-``couple/cfd`` with ``couple_every 0`` never exchanges anything (its only role is to host the
-force fix); ``couple/cfd/force/implicit`` registers the ``fix property/atom`` fields ``Ksl``,
-``uf`` and ``dragforce`` and, in ``post_force``, adds ``Ksl (uf − v) + dragforce`` to every
-bead. Why this fix and not ``fix addforce`` with an atom-style variable ``f_a − f_b·vz``: the
-variable is re-parsed per atom every step, which cost ≈ 25 % of a dense section's step
-(benchmarks/coupling.py); the compiled fix costs ≈ nothing. One physical consequence: the drag
-−b v acts on all three velocity components (the air has no horizontal velocity in 1D, so a
-bead moving sideways is dragged too, as K_i (u − v_i) says for vectors); the vertical bin sums
-are unchanged.
+      fix air_force_a all property/atom air_force_a scalar no no no 0.
+      fix air_drag_b all property/atom air_drag_b scalar no no no 0.
+      unfix gravi
+      fix air_force all external pf/callback 1 1000000000
+
+  bound by ``Engine.bind_linear_force`` to a C++ loop adding (−b v_x, −b v_y, −b v_z + a)
+  and the bead's weight −m g e_z to each bead's force in ``post_force``. Why gravity moves
+  into it: a pass over 30k beads' forces costs ≈ 1 % of a dense section's step on our
+  machine (dem/callback.py), and the air force must be applied every step; sharing the
+  deck's gravity pass makes its cost ≈ 0.5 %. It reads 2 per-bead fields where the fix below
+  reads 7, and the benchmark can switch the air part off and on inside one run;
+- **LIGGGHTS' own CFD-coupling force fix** (without the shim, or ``GRANPIPE_NATIVE=0``)::
+
+      fix air_coupling all couple/cfd couple_every 0 mpi
+      fix air_force all couple/cfd/force/implicit
+
+  ``couple/cfd`` with ``couple_every 0`` never exchanges anything (its only role is to host
+  the force fix); ``couple/cfd/force/implicit`` registers the ``fix property/atom`` fields
+  ``Ksl``, ``uf`` and ``dragforce`` and, in ``post_force``, adds ``Ksl (uf − v) + dragforce``
+  to every bead: granpipe writes b into ``Ksl`` and a into ``dragforce``'s z, ``uf`` stays 0.
+
+Why not ``fix addforce`` with an atom-style variable ``f_a − f_b·vz``: the variable is
+re-parsed per atom every step, which cost ≈ 25 % of a dense section's step
+(benchmarks/coupling.py). One physical consequence of either path: the drag −b v acts on all
+three velocity components (the air has no horizontal velocity in 1D, so a bead moving
+sideways is dragged too, as K_i (u − v_i) says for vectors); the vertical bin sums are
+unchanged.
 """
 from __future__ import annotations
 
@@ -49,11 +65,49 @@ from coupling.forces import bin_force_coefficients, check_coupling_interval
 from coupling.instruments import Recorder
 from coupling.params import AirParams
 
-__all__ = ["AirCoupling", "column_geometry", "regime_number_of"]
+__all__ = ["AirCoupling", "column_geometry", "regime_number_of", "air_force_commands",
+           "bind_air_force", "native_force_available"]
 
+FORCE_FIX = "air_force"
+# the compiled linear force's per-atom fields (fix ids = field names)
+FIELD_FORCE_UP = "air_force_a"         # (N,) explicit force a, N, z up
+FIELD_DRAG = "air_drag_b"              # (N,) drag coefficient b, N·s/m
 # per-atom fields registered by `fix couple/cfd/force/implicit` (names fixed by LIGGGHTS)
 FIELD_EXPLICIT_FORCE = "dragforce"     # (N, 3) explicit force, N
 FIELD_DRAG_COEFFICIENT = "Ksl"         # (N,) drag coefficient, N·s/m
+
+
+def native_force_available() -> bool:
+    """Whether the air force can go through the compiled linear force (dem/callback.py): the
+    callback shim builds for the LIGGGHTS library loaded in this process, and GRANPIPE_NATIVE
+    is not 0 (which also selects LIGGGHTS' implicit force fix, for comparisons)."""
+    from coupling.native import native_enabled
+    from dem.callback import load_shim
+
+    return native_enabled() and load_shim(None) is not None
+
+
+def air_force_commands(native: bool) -> list[str]:
+    """The LIGGGHTS commands of the air force's fixes (module docstring); the compiled force
+    also takes over the deck's gravity (:func:`bind_air_force` binds it)."""
+    from dem.deck import GRAVITY_FIX
+
+    if native:
+        return [f"fix {FIELD_FORCE_UP} all property/atom {FIELD_FORCE_UP} scalar no no no 0.",
+                f"fix {FIELD_DRAG} all property/atom {FIELD_DRAG} scalar no no no 0.",
+                f"unfix {GRAVITY_FIX}",
+                f"fix {FORCE_FIX} all external pf/callback 1 1000000000"]
+    return ["fix air_coupling all couple/cfd couple_every 0 mpi",
+            f"fix {FORCE_FIX} all couple/cfd/force/implicit"]
+
+
+def bind_air_force(engine) -> None:
+    """Bind the compiled force of :func:`air_force_commands` (native): a e_z − b v from the two
+    fields plus each bead's weight, the deck's −9.81 m/s² along z (it replaces its fix gravity,
+    so the weight never misses a force evaluation)."""
+    from dem.deck import GRAVITY_M_S2
+
+    engine.bind_linear_force(FORCE_FIX, FIELD_FORCE_UP, FIELD_DRAG, gravity_z_m_s2=-GRAVITY_M_S2)
 
 
 def column_geometry(section_config):
@@ -131,11 +185,20 @@ class AirCoupling:
         self._slot = np.zeros(0, dtype=np.intp)
         self._lower = np.zeros(0)
         self._two_bins = None         # every bead within two bins? (chosen at the first binning)
+        # which fixes carry the force: chosen by commands() (engine stand-ins that never call
+        # it get LIGGGHTS' implicit fix's field names)
+        self.native_force = False
 
     # ------------------------------------------------------------------ StepHook
     def commands(self) -> list[str]:
-        return ["fix air_coupling all couple/cfd couple_every 0 mpi",
-                "fix air_force all couple/cfd/force/implicit"]
+        self.native_force = native_force_available()
+        return air_force_commands(self.native_force)
+
+    def after_commands(self, engine) -> None:
+        """Called by dem right after it issued :meth:`commands` (fresh or resumed run), before
+        any ``run``: binds the compiled force, which from then on also carries gravity."""
+        if self.native_force:
+            bind_air_force(engine)
 
     def start(self, engine, time_s, run_dir) -> None:
         p = self.params
@@ -279,8 +342,12 @@ class AirCoupling:
         self.gradient_pa_m = col.cell_pressure_gradient()
         a, b = bin_force_coefficients(self.c, self.v, self.gradient_pa_m, col.permeability_m2,
                                       p.viscosity_pa_s, p.c_floor)
-        out_a = engine.extract_fix_peratom_array(FIELD_EXPLICIT_FORCE, 3)[:, 2]
-        out_b = engine.extract_fix_peratom(FIELD_DRAG_COEFFICIENT)
+        if self.native_force:
+            out_a = engine.extract_fix_peratom(FIELD_FORCE_UP)
+            out_b = engine.extract_fix_peratom(FIELD_DRAG)
+        else:
+            out_a = engine.extract_fix_peratom_array(FIELD_EXPLICIT_FORCE, 3)[:, 2]
+            out_b = engine.extract_fix_peratom(FIELD_DRAG_COEFFICIENT)
         # LIGGGHTS z up: F_z = −(A − B v_down) = −A − B v_z → a_up = −A.
         neg_a = -a
         if self._two_bins:
@@ -330,7 +397,9 @@ class AirCoupling:
         col = self.column
         out = {"n_bins": self.n_bins, "bin_width_m": self.h_m, "column_length_m": self.length_m,
                "z_top_m": self.z_top_m, "z_bottom_m": self.z_bottom_m,
-               "n_refresh": self.n_refresh, "params": self.params.to_mapping()}
+               "n_refresh": self.n_refresh, "params": self.params.to_mapping(),
+               "force_fix": ("compiled linear force (fix external)" if self.native_force
+                             else "couple/cfd/force/implicit")}
         if col is not None:
             c_bed = self.bed_particle_fraction()
             out.update({

@@ -59,7 +59,7 @@ import sys
 import threading
 from pathlib import Path
 
-__all__ = ["KERNEL_MODULES", "cache_dir", "build_key", "extension_path", "native_module",
+__all__ = ["native_enabled", "KERNEL_MODULES", "cache_dir", "build_key", "extension_path", "native_module",
            "ensure_built", "build", "kernel", "jit_function", "native_function", "WorkerImports",
            "main"]
 
@@ -83,7 +83,9 @@ def cache_dir() -> Path:
     return Path(env) if env else Path.home() / ".cache" / "granpipe" / "native"
 
 
-def _enabled() -> bool:
+def native_enabled() -> bool:
+    """False when ``GRANPIPE_NATIVE`` is 0/no/off/false: no compiled helpers (JIT kernels, and
+    the air force through LIGGGHTS' implicit fix; coupling/hook.py)."""
     return os.environ.get("GRANPIPE_NATIVE", "1").strip().lower() not in ("0", "no", "off",
                                                                           "false")
 
@@ -192,7 +194,7 @@ def ensure_built() -> Path | None:
     Never imports numba in this process. Returns None (after ONE warning on stderr) when the
     extension is disabled or cannot be built; an earlier failed build is not retried.
     """
-    if not _enabled():
+    if not native_enabled():
         return None
     try:
         path = extension_path()

@@ -45,9 +45,12 @@ from dem.config import SectionConfig
 from dem.geometry import (SectionLayout, cone_frustum_mesh, cone_height_m, cone_volume_m3,
                           disc_mesh, write_stl)
 
-__all__ = ["Deck", "build_deck", "section_layout", "bead_count", "CONE_FILE", "PLUG_FILE"]
+__all__ = ["Deck", "build_deck", "section_layout", "bead_count", "CONE_FILE", "PLUG_FILE",
+           "GRAVITY_FIX", "GRAVITY_M_S2"]
 
 CONE_FILE = "cone.stl"
+GRAVITY_FIX = "gravi"      # the deck's `fix gravity` (the air coupling may fold it into its force)
+GRAVITY_M_S2 = 9.81        # along −z
 PLUG_FILE = "plug.stl"
 SETTLED_DUMP = "settled.dump"
 # settle criterion (dem/run.py): the loose top layer may move this many times faster than the
@@ -271,7 +274,7 @@ def build_deck(cfg: SectionConfig, mesh_dir: str = ".") -> Deck:
     physics += [
         f"pair_style gran {models}", "pair_coeff * *",
         f"timestep {dt:.10g}",
-        "fix gravi all gravity 9.81 vector 0.0 0.0 -1.0",
+        f"fix {GRAVITY_FIX} all gravity {GRAVITY_M_S2:.10g} vector 0.0 0.0 -1.0",
         f"fix tube all wall/gran {models} primitive type 2 zcylinder {g.tube_radius_m:.10g} 0.0 0.0",  # = `tube`
         f"fix cone all mesh/surface/stress file {mesh(CONE_FILE)} type 2 curvature_tolerant yes",
         f"fix plug all mesh/surface/stress file {mesh(PLUG_FILE)} type 2",

@@ -13,11 +13,13 @@ Units are LIGGGHTS ``units si``: m, s, kg, N. Axis convention: see :mod:`dem.geo
 (z up, gravity −z, outlet at the bottom).
 
 In-run callbacks: a ``fix ID group external pf/callback N Napply`` issued through :meth:`Engine.command`
-is wired at once to this engine's trampoline (:mod:`dem.callback` builds the shim that makes
-that possible), which calls :attr:`Engine.on_step` ``(step)`` from inside the ``run`` — every N
-steps, plus once in each run's setup — and keeps the fix's own force array at zero. An
-exception raised there cannot cross LIGGGHTS' C++ frames: the trampoline stores it, ignores
-the remaining calls of that ``run``, and :meth:`Engine.run` raises it when the run returns.
+is wired at once to a gate of the shim (:mod:`dem.callback` builds it) that calls
+:attr:`Engine.on_step` ``(step)`` from inside the ``run`` — on the steps
+:meth:`Engine.set_step_schedule` selects (default every step; once more in a run's setup) —
+and keeps the fix's own force array at zero. An exception raised there cannot cross
+LIGGGHTS' C++ frames: the trampoline stores it, ignores the remaining calls of that ``run``,
+and :meth:`Engine.run` raises it when the run returns. :meth:`Engine.bind_linear_force` turns
+such a fix into a compiled per-bead force a e_z − b v instead (the air coupling's force).
 :meth:`Engine.step_callbacks_available` says whether the shim could be built.
 
 Engine failures: an invalid command or a lost atom makes LIGGGHTS call ``exit(1)`` (or
@@ -79,12 +81,21 @@ class Engine:
         self.on_step = None               # callable(step) called inside runs (module docstring)
         self._callback_error = None       # exception raised inside the last run's callbacks
         self._trampoline = None           # the ctypes function LIGGGHTS calls (kept alive here)
-        self._zeroed_external = (None, 0)  # (fexternal row-0 address, rows zeroed)
+        self._gates = {}                  # fix id → the shim's gate state (dem/callback.py)
+        self._linear_forces = {}          # fix id → the shim's linear-force state
 
     # ------------------------------------------------------------------ lifecycle
     def close(self) -> None:
-        """Destroy the LIGGGHTS instance (``lammps_close``)."""
+        """Destroy the LIGGGHTS instance (``lammps_close``), then the native callbacks' states
+        (the fixes that call them are gone by then)."""
         self.lib.close()
+        if self._gates or self._linear_forces:
+            from dem.callback import load_shim
+
+            shim = load_shim(self.lib._lib)
+            for state in [*self._gates.values(), *self._linear_forces.values()]:
+                shim.granpipe_release(state)
+            self._gates, self._linear_forces = {}, {}
 
     def __enter__(self) -> "Engine":
         return self
@@ -108,34 +119,80 @@ class Engine:
 
     # ------------------------------------------------------------------ in-run callbacks
     def step_callbacks_available(self) -> bool:
-        """Whether ``fix external pf/callback`` can call back into Python (:mod:`dem.callback`)."""
+        """Whether ``fix external pf/callback`` can call back into Python, and
+        :meth:`bind_linear_force` can be used (:mod:`dem.callback`)."""
         from dem.callback import load_shim
 
         return load_shim(self.lib._lib) is not None
 
-    def _wire_callback(self, fix_id: str) -> None:
-        from dem.callback import CALLBACK_TYPE, load_shim, shim_error
+    def _shim(self, what: str):
+        from dem.callback import load_shim, shim_error
 
-        setter = load_shim(self.lib._lib)
-        if setter is None:
-            # the fix now exists without a callback: LIGGGHTS would stop at the next run
-            raise RuntimeError(f"fix {fix_id} external pf/callback needs the callback shim: {shim_error()}")
-        if self._trampoline is None:
-            self._trampoline = CALLBACK_TYPE(self._callback)
-        rc = setter(self.lib.handle, fix_id.encode(), ctypes.cast(self._trampoline, ctypes.c_void_p), None)
+        shim = load_shim(self.lib._lib)
+        if shim is None:
+            raise RuntimeError(f"{what} needs the callback shim: {shim_error()}")
+        return shim
+
+    def _bound(self, rc: int, what: str, state) -> int:
+        from dem.callback import SHIM_ERRORS
+
         if rc != 0:
-            raise RuntimeError(f"fix {fix_id}: setting its callback failed (code {rc})")
+            raise RuntimeError(f"{what} failed: {SHIM_ERRORS.get(rc, f'code {rc}')}")
+        return state.value
 
-    def _callback(self, caller, step, nlocal, ids, x, fexternal) -> None:
-        # called by LIGGGHTS from post_force: nothing may propagate out of here
+    def _wire_callback(self, fix_id: str) -> None:
+        from dem.callback import PYTHON_STEP_TYPE
+
+        # the fix now exists without a callback: LIGGGHTS would stop at the next run
+        shim = self._shim(f"fix {fix_id} external pf/callback")
+        if self._trampoline is None:
+            self._trampoline = PYTHON_STEP_TYPE(self._callback)
+        state = ctypes.c_void_p()
+        rc = shim.granpipe_gate_new(self.lib.handle, fix_id.encode(),
+                                    ctypes.cast(self._trampoline, ctypes.c_void_p), ctypes.byref(state))
+        self._gates[fix_id] = self._bound(rc, f"fix {fix_id}: setting its callback", state)
+
+    def set_step_schedule(self, every: int, phase: int) -> None:
+        """Call :attr:`on_step` only on the steps ``phase + k·every`` (k ≥ 1) from now on;
+        ``every`` ≤ 0: on none. Default (a new fix): every step. Skipping in C++ costs nothing,
+        a Python call from inside a run ≈ 5 µs."""
+        if self._gates:
+            shim = self._shim("set_step_schedule")
+            for state in self._gates.values():
+                shim.granpipe_gate_schedule(state, int(every), int(phase))
+
+    def bind_linear_force(self, fix_id: str, a_field: str, b_field: str,
+                          gravity_z_m_s2: float | None = None) -> None:
+        """Make ``fix fix_id … external pf/callback 1 N`` add F = a e_z − b v to each bead of its
+        group every step, compiled (:mod:`dem.callback`): ``a`` (N, z up) and ``b`` (N·s/m) are
+        the per-atom values of the ``fix property/atom`` scalar fields ``a_field`` and
+        ``b_field`` (write them through :meth:`extract_fix_peratom`), ``v`` the bead's velocity
+        in that step's ``post_force``. With ``gravity_z_m_s2`` (z up, e.g. −9.81) it also adds
+        each bead's weight m g_z, as ``fix gravity`` does (unfix that one). The fix no longer
+        calls :attr:`on_step`. Bind before the next ``run``; the fields must outlive the fix
+        (never ``unfix`` them first)."""
+        shim = self._shim(f"fix {fix_id}: a linear force")
+        state = ctypes.c_void_p()
+        body = gravity_z_m_s2 is not None
+        rc = shim.granpipe_linear_force_new(self.lib.handle, fix_id.encode(), a_field.encode(),
+                                            b_field.encode(), int(body),
+                                            float(gravity_z_m_s2) if body else 0.0,
+                                            ctypes.byref(state))
+        self._linear_forces[fix_id] = self._bound(rc, f"fix {fix_id}: binding a linear force", state)
+        gate = self._gates.pop(fix_id, None)
+        if gate is not None:                # the fix no longer calls it
+            shim.granpipe_release(gate)
+
+    def enable_linear_force(self, fix_id: str, on: bool) -> None:
+        """Switch a bound linear force's a e_z − b v off or on (from the next force evaluation;
+        the fields keep their values; a folded-in weight stays on). For comparisons inside one
+        run (benchmarks/coupling.py)."""
+        self._shim("enable_linear_force").granpipe_linear_force_enable(
+            self._linear_forces[fix_id], int(bool(on)))
+
+    def _callback(self, step) -> None:
+        # called by LIGGGHTS from post_force through the shim's gate: nothing may propagate out
         try:
-            if nlocal > 0:
-                # zero fexternal when LIGGGHTS has (re)allocated it; rows of atoms that
-                # migrate in from another rank arrive with that rank's zeros
-                row0 = ctypes.addressof(fexternal[0].contents)
-                if row0 != self._zeroed_external[0] or nlocal > self._zeroed_external[1]:
-                    np.ctypeslib.as_array(fexternal[0], shape=(nlocal, 3))[:] = 0.0
-                    self._zeroed_external = (row0, nlocal)
             if self._callback_error is None and self.on_step is not None:
                 self.on_step(int(step))
         except BaseException as err:    # noqa: BLE001 — re-raised by run()

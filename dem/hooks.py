@@ -17,6 +17,9 @@ Stages dem exposes, in order: ``"settle"`` (only when the packing is not cached)
 ``"blocked"`` (only with ``protocol.blocked_s`` > 0: the plug put back).
 Optional: a hook with a ``stage_started(stage, time_s)`` method is told when each stage it
 is active in begins (after ``start`` for the first one; "flow" begins right after opening).
+Optional: a hook with an ``after_commands(engine)`` method is called right after dem issued
+the hooks' commands, in a fresh and in a resumed run, before any ``run`` (to bind what a
+command created, e.g. ``Engine.bind_linear_force``).
 Optional: a hook with ``in_run = True`` may be called from inside LIGGGHTS' runs, on the same
 schedule, through one ``fix external pf/callback`` (:mod:`dem.callback`; dem falls back to
 chunks where the callback shim cannot be built, or with ``GRANPIPE_IN_RUN=0``). It is then

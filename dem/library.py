@@ -127,6 +127,7 @@ class Library:
         if not handle.value:
             raise LibraryError("lammps_open returned a NULL handle")
         self._handle = handle
+        self._views = {}          # (kind, name) → (address, n, view): see _view
 
     # ---------------------------------------------------------------- lifecycle
     @property
@@ -145,6 +146,7 @@ class Library:
         if self._handle is not None:
             self._lib.lammps_close(self._handle)
             self._handle = None
+            self._views = {}
 
     def __enter__(self) -> "Library":
         return self
@@ -197,12 +199,22 @@ class Library:
             raise LibraryError(f"lammps_extract_atom({name!r}) returned NULL")
         if n == 0:
             return np.empty((0, ncol) if is_2d else (0,), dtype=np.dtype(ctype))
-        if is_2d:
-            # double** whose rows are one contiguous block (LAMMPS memory->create): view row 0.
-            data = ctypes.cast(ptr, ctypes.POINTER(ctypes.POINTER(ctype)))[0]
-            return np.ctypeslib.as_array(data, shape=(n, ncol))
-        data = ctypes.cast(ptr, ctypes.POINTER(ctype))
-        return np.ctypeslib.as_array(data, shape=(n,))
+        # double** whose rows are one contiguous block (LAMMPS memory->create): view row 0
+        data = ctypes.c_void_p.from_address(ptr).value if is_2d else ptr
+        return self._view(("atom", name), data, n, ncol if is_2d else 0, ctype)
+
+    def _view(self, key, address: int, n: int, ncol: int, ctype) -> np.ndarray:
+        """numpy view (n, ncol) (ncol 0: (n,)) of the LIGGGHTS memory at ``address``, reused
+        while the address and n are unchanged: building one costs ≈ 5 µs, a few % of a
+        30k-bead air refresh that fetches seven of them (the memory at an unchanged address is
+        the same array, or its reallocation, of the same length)."""
+        cached = self._views.get(key)
+        if cached is not None and cached[0] == address and cached[1] == n:
+            return cached[2]
+        shape = (n, ncol) if ncol else (n,)
+        view = np.ctypeslib.as_array(ctypes.cast(address, ctypes.POINTER(ctype)), shape=shape)
+        self._views[key] = (address, n, view)
+        return view
 
     def extract_fix_peratom_vector(self, fix_id: str, nlocal: int | None = None) -> np.ndarray:
         """Writable view of a ``fix property/atom`` per-atom vector
@@ -213,14 +225,15 @@ class Library:
             raise LibraryError(f"lammps_extract_fix({fix_id!r}, per-atom vector) returned NULL")
         if n == 0:
             return np.empty(0)
-        return np.ctypeslib.as_array(ctypes.cast(ptr, ctypes.POINTER(ctypes.c_double)), shape=(n,))
+        return self._view(("fix", fix_id), ptr, n, 0, ctypes.c_double)
 
     def extract_fix_peratom_array(self, fix_id: str, ncol: int, nlocal: int | None = None) -> np.ndarray:
         """Writable view (nlocal, ncol) of a ``fix property/atom`` per-atom vector-style field
         (``lammps_extract_fix(h, id, 1, 2, 0, 0)``; LAMMPS stores 2D per-atom arrays
         contiguously, so the first row pointer spans them all)."""
         ptr = self._lib.lammps_extract_fix(self.handle, fix_id.encode(), 1, 2, 0, 0)
-        return self._peratom_rows(ptr, f"lammps_extract_fix({fix_id!r}, per-atom array)", ncol, nlocal)
+        return self._peratom_rows(ptr, f"lammps_extract_fix({fix_id!r}, per-atom array)", ncol, nlocal,
+                                  key=("fix", fix_id))
 
     def extract_compute_scalar(self, compute_id: str) -> float:
         """Global scalar of a compute (``lammps_extract_compute(h, id, 0, 0)``).
@@ -238,15 +251,18 @@ class Library:
         return self._peratom_rows(ptr, f"lammps_extract_compute({compute_id!r}, per-atom array)",
                                   ncol, nlocal)
 
-    def _peratom_rows(self, ptr, what: str, ncol: int, nlocal: int | None) -> np.ndarray:
+    def _peratom_rows(self, ptr, what: str, ncol: int, nlocal: int | None, key=None) -> np.ndarray:
         """(nlocal, ncol) view of a LAMMPS ``double **`` per-atom array (contiguous rows)."""
         if not ptr:
             raise LibraryError(f"{what} returned NULL")
         n = int(self.extract_global("nlocal")) if nlocal is None else int(nlocal)
         if n == 0:
             return np.empty((0, ncol))
-        data = ctypes.cast(ptr, ctypes.POINTER(ctypes.POINTER(ctypes.c_double)))[0]
-        return np.ctypeslib.as_array(data, shape=(n, ncol))
+        row0 = ctypes.c_void_p.from_address(ptr).value
+        if key is None:
+            return np.ctypeslib.as_array(ctypes.cast(row0, ctypes.POINTER(ctypes.c_double)),
+                                         shape=(n, ncol))
+        return self._view(key + (ncol,), row0, n, ncol, ctypes.c_double)
 
     def extract_fix_scalar(self, fix_id: str) -> float:
         """Global scalar of a fix (``lammps_extract_fix(h, id, 0, 0, 0, 0)``; value copied, freed)."""

@@ -61,7 +61,7 @@ from pathlib import Path
 import numpy as np
 
 from dem.config import SectionConfig, to_toml
-from dem.deck import Deck, build_deck
+from dem.deck import GRAVITY_M_S2, Deck, build_deck
 from dem.hooks import hook_name, hook_stages
 from dem.output import (atomic_write_json, atomic_write_text, superficial_velocity_m_s,
                         write_flow_csv, write_pvd, write_vtu_snapshot)
@@ -70,7 +70,7 @@ __all__ = ["run_section_inprocess", "default_cache_dir", "packing_fraction_slab"
            "column_top_m", "SettleError", "BlowUpError", "DECK_VERSION"]
 
 DECK_VERSION = 6            # bump when deck generation changes what a packing looks like
-GRAVITY = 9.81
+GRAVITY = GRAVITY_M_S2
 BLOWUP_SPEED_M_S = 20.0     # a granular column under gravity never gets near this
 BLOWUP_CHECK_STEPS = 50     # a blow-up does not heal: checking every 50 steps catches it
 IN_RUN_ENV = "GRANPIPE_IN_RUN"   # "0": drive in_run hooks with `run N` chunks anyway (comparisons)
@@ -185,10 +185,12 @@ class _OutletSampler:
 class _InRunHooks:
     """Calls the stage's ``in_run`` hooks from inside LIGGGHTS' runs (:mod:`dem.callback`).
 
-    One ``fix external pf/callback 1 …`` calls :meth:`__call__` from every step's
-    ``post_force``; a hook is called when its own interval has elapsed since the stage started,
-    the same schedule as the chunked loop, but without a ``run`` per refresh. Inside a step,
-    positions are those of the step's end time t and velocities those at t − dt/2.
+    One ``fix external pf/callback 1 …`` calls :meth:`__call__` from a step's ``post_force``
+    on the steps where some hook is due (the shim's gate skips the others in C++: every
+    gcd(intervals) steps from the stage's start); a hook is called when its own interval has
+    elapsed since the stage started, the same schedule as the chunked loop, but without a
+    ``run`` per refresh. Inside a step, positions are those of the step's end time t and
+    velocities those at t − dt/2.
     """
 
     FIX_ID = "granpipe_in_run"
@@ -211,9 +213,12 @@ class _InRunHooks:
         self.stage_start_step = int(stage_start_step)
         self.last_step = self.engine.step           # already handled (or the stage's start)
         self.dt_s = self.engine.dt_s
+        every = math.gcd(*[interval for _, interval in self.active]) if self.active else 0
+        self.engine.set_step_schedule(every, self.stage_start_step)
 
     def end(self):
         self.active = []
+        self.engine.set_step_schedule(0, 0)
 
     def __call__(self, step):
         if step == self.last_step:                 # a run's setup repeats the current step
@@ -232,6 +237,15 @@ class _InRunHooks:
 
 def _in_run(hook) -> bool:
     return bool(getattr(hook, "in_run", False))
+
+
+def _after_commands(hooks, engine) -> None:
+    """The optional hook method ``after_commands(engine)``, right after dem issued the hooks'
+    commands and before any run (dem/hooks.py)."""
+    for h in hooks:
+        after = getattr(h, "after_commands", None)
+        if callable(after):
+            after(engine)
 
 
 class _Snapshots:
@@ -487,6 +501,7 @@ def run_section_inprocess(cfg: SectionConfig, run_dir, *, cache_dir=None, use_ca
                 engine.command(_InRunHooks.COMMAND)
             for h in hooks:
                 engine.commands(h.commands())
+            _after_commands(hooks, engine)
             sampler = _OutletSampler(engine, max(1, round(o.flow_sample_interval_s / deck.dt_s)),
                                      mat.density_kg_m3, g.tube_radius_m)
             snaps = None
@@ -507,6 +522,7 @@ def run_section_inprocess(cfg: SectionConfig, run_dir, *, cache_dir=None, use_ca
             engine.commands(resume_commands(
                 deck, stage, done, ([[_InRunHooks.COMMAND]] if use_in_run else [])
                 + [h.commands() for h in hooks], extra_commands))
+            _after_commands(hooks, engine)
             engine.run(0, pre=True)
             clock.n_beads = engine.natoms
             for h in hooks:

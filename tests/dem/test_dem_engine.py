@@ -124,3 +124,92 @@ def test_cohesion_switched_on_after_settling_takes_effect(tmp_path):
     area = np.pi / 4 * (-(dist - 2 * r) * dist * dist * (dist + 2 * r)) / dist ** 2
     assert f_dry == pytest.approx(-hertz, rel=1e-6)             # bead 1 pushed away (−x)
     assert f_wet == pytest.approx(-hertz + 1e6 * area, rel=1e-6)  # now pulled towards bead 2
+
+
+def linear_force_fall(log_path, drag_n_s_m, force_up_n, fold_gravity):
+    """Runs in the worker: two free beads under the compiled linear force (dem/callback.py),
+    bead 1 with the fields a, b set, bead 2 with zero fields; gravity from fix gravity or
+    folded into the force."""
+    from dem.engine import Engine
+    with Engine(log_path) as e:
+        e.commands(BOX)
+        if not fold_gravity:
+            e.command("fix grav all gravity 9.81 vector 0.0 0.0 -1.0")
+        e.command("fix fa all property/atom fa scalar no no no 0.")
+        e.command("fix fb all property/atom fb scalar no no no 0.")
+        e.command("fix lin all external pf/callback 1 1000000000")
+        e.bind_linear_force("lin", "fa", "fb", gravity_z_m_s2=-9.81 if fold_gravity else None)
+        e.run(0)
+        ids = np.array(e.ids())
+        e.extract_fix_peratom("fa")[ids == 1] = force_up_n
+        e.extract_fix_peratom("fb")[ids == 1] = drag_n_s_m
+        e.run(0, pre=True)          # a setup: its force includes the fields
+        m = float(np.array(e.masses())[0])
+        vz = []
+        for _ in range(20):
+            e.run(100, pre=False)
+            v = np.array(e.velocities()); ids = np.array(e.ids())
+            vz.append(v[np.argsort(ids), 2].copy())
+        e.enable_linear_force("lin", False)
+        e.run(100, pre=False)
+        v_off = np.array(e.velocities())[np.argsort(np.array(e.ids())), 2]
+        return {"vz": np.array(vz), "m": m, "dt": e.dt_s, "v_off": v_off}
+
+
+@pytest.mark.parametrize("fold_gravity", [True, False])
+def test_compiled_linear_force_reaches_the_terminal_velocity(tmp_path, fold_gravity):
+    """F = a e_z − b v (+ m g): a bead released at rest follows velocity Verlet's own
+    recurrence for this force to round-off (the drag acts on the half-kicked velocity of
+    post_force), which approaches the analytic v_t (1 − e^(−t/τ)), v_t = (a − m g)/b,
+    τ = m/b, to O(dt/τ); a bead with zero fields falls freely; switched off, only gravity
+    acts."""
+    m = 2500 * np.pi / 6 * 1e-9
+    tau_steps = 200.0
+    b = m / (tau_steps * 1e-5)
+    a = 0.25 * m * 9.81              # a quarter of the weight held by the 'air'
+    out = call_in_worker(linear_force_fall, str(tmp_path / "log.liggghts"), b, a, fold_gravity,
+                         log_files=[tmp_path / "log.liggghts"])
+    assert out["m"] == pytest.approx(m)
+    dt, g = out["dt"], 9.81
+    # the scheme: setup force at v = 0, then per step half-kick, force, half-kick
+    v, f, expected = 0.0, a - m * g, []
+    for step in range(1, 2001):
+        v += 0.5 * dt * f / m
+        f = (0.0 - v) * b + a - m * g
+        v += 0.5 * dt * f / m
+        if step % 100 == 0:
+            expected.append(v)
+    np.testing.assert_allclose(out["vz"][:, 0], expected, rtol=1e-12)
+    t = np.arange(1, 21) * 100 * dt
+    v_t = (a - m * g) / b
+    np.testing.assert_allclose(out["vz"][:, 0], v_t * (1.0 - np.exp(-t / tau_steps / dt)),
+                               rtol=0, atol=2e-3 * abs(v_t))
+    np.testing.assert_allclose(out["vz"][:, 1], -g * t, rtol=1e-12)    # free fall
+    # off: bead 1 goes on under gravity alone (its first half-kick still the last force)
+    for _ in range(100):
+        v += 0.5 * dt * f / m
+        f = -m * g
+        v += 0.5 * dt * f / m
+    assert out["v_off"][0] == pytest.approx(v, rel=1e-12)
+
+
+def bind_errors(log_path):
+    from dem.engine import Engine
+    with Engine(log_path) as e:
+        e.commands(BOX)
+        e.command("fix lin all external pf/callback 1 1000000000")
+        msgs = []
+        for args in (("nofix", "fa", "fb"), ("lin", "fa", "fb"), ("integr", "fa", "fb")):
+            try:
+                e.bind_linear_force(*args)
+            except RuntimeError as err:
+                msgs.append(str(err))
+        return msgs
+
+
+def test_linear_force_binding_errors_name_the_fix(tmp_path):
+    msgs = call_in_worker(bind_errors, str(tmp_path / "log.liggghts"),
+                          log_files=[tmp_path / "log.liggghts"])
+    assert "nofix" in msgs[0] and "no fix with that id" in msgs[0]
+    assert "no fix property/atom with that id" in msgs[1]
+    assert "not a fix external" in msgs[2]
