@@ -103,7 +103,12 @@ def same_run(cfg, out, args):
                            {"coupling_interval_steps": interval}, block,
                            log_files=(run_dir / "log.liggghts",))
         clock = s["step_clock"]
-        r = block_ratios(clock["steps"], clock["stamps_s"], s["first_step"], block)
+        # N > 1 with blocks of whole refresh periods: every step counts (each on block holds
+        # its one refresh per N steps at its steady weight); N = 1: the first two steps of a
+        # block are left out (the first refresh after an off block starts from a cold cache,
+        # which a run refreshed every step never does)
+        skip = 2 if interval == 1 or block % interval else 0
+        r = block_ratios(clock["steps"], clock["stamps_s"], s["first_step"], block, skip=skip)
         q1, med, q3 = np.percentile(r, [25, 50, 75])
         target = 1.10 if interval == 1 else 1.02
         what = ("refresh and force" if s["force_switched"]

@@ -175,8 +175,27 @@ def face_gradients(p_pa, p_top_end_pa, p_bot_end_pa, h_m):
     return g
 
 
+def force_coefficients(c, grain_velocity_m_s, pressure_gradient_pa_m, permeability_m2,
+                       viscosity_pa_s, c_floor):
+    """Per-bin coefficients of the per-bead air force: the kernel of
+    coupling.forces.bin_force_coefficients (its docstring has the physics and the units).
+    β = η (1 − c')²/K with c' = c clipped to [c_floor, 0.95]; with c_eff = max(c, c_floor),
+    b = β/c_eff and a = (−G + β v̄)/c_eff. Returns (a, b)."""
+    n = c.shape[0]
+    a = np.empty(n)
+    b = np.empty(n)
+    for j in range(n):
+        cj = c[j]
+        clipped = min(max(cj, c_floor), 0.95)
+        beta = viscosity_pa_s * (1.0 - clipped) ** 2 / permeability_m2[j]
+        c_eff = max(cj, c_floor)
+        b[j] = beta / c_eff
+        a[j] = (-pressure_gradient_pa_m[j] + beta * grain_velocity_m_s[j]) / c_eff
+    return a, b
+
+
 JIT_OPTIONS = {"_thomas": {}, "_faces": {}, "_density_and_faces": {}, "air_step": {},
-               "face_gradients": {}}
+               "face_gradients": {}, "force_coefficients": {}}
 
 NATIVE_SIGNATURES = {
     "air_step": (
@@ -185,5 +204,8 @@ NATIVE_SIGNATURES = {
         "UniTuple(f8[::1], 3)(f8[:], f8[:], f8[:], f8[:], f8, f8, f8, f8, f8, f8,"
         " intp, f8, intp, f8, intp)"),
     "face_gradients": ("f8[::1](f8[::1], f8, f8, f8)", "f8[::1](f8[:], f8, f8, f8)"),
+    "force_coefficients": (
+        "UniTuple(f8[::1], 2)(f8[::1], f8[::1], f8[::1], f8[::1], f8, f8)",
+        "UniTuple(f8[::1], 2)(f8[:], f8[:], f8[:], f8[:], f8, f8)"),
 }
 OUTPUT_ARGUMENTS = {}

@@ -154,6 +154,38 @@ def bin_particles_and_faces(x_m, v_m_s, radius_m, z_top_m, bin_width_m, n_bins, 
     return volume, momentum, face[0, :n_bins + 1].copy(), face[1, :n_bins + 1].copy()
 
 
+def bin_averages(volume_m3, volume_velocity_m4_s, face_area_m2, face_flux_m3_s, bin_volume_m3,
+                 tube_area_m2):
+    """What the air needs from the binned sums (after the MPI reduction): per bin the particle
+    fraction c = V/V_bin and the volume-weighted grain velocity v̄ = Σ V v / V (0 in a bin
+    with less than 1e-9 V_bin of grains), and per face the air carried through it by the
+    grains, (1 − c_f) v_f, with c_f = cut area / π R² (≤ 0.95) and v_f the cut-area-weighted
+    velocity (0 where no bead cuts the face). One call instead of a dozen numpy operations
+    on 40-element arrays (≈ 0.1 ms of Python per refresh from a cold cache).
+
+    Returns
+    -------
+    c : (n_bins,) float64
+    grain_velocity_m_s : (n_bins,) float64, downward positive
+    face_advection_m_s : (n_bins + 1,) float64
+    """
+    n = volume_m3.shape[0]
+    c = np.empty(n)
+    v = np.empty(n)
+    for j in range(n):
+        c[j] = volume_m3[j] / bin_volume_m3
+        if volume_m3[j] > 1e-9 * bin_volume_m3:
+            v[j] = volume_velocity_m4_s[j] / volume_m3[j]
+        else:
+            v[j] = 0.0
+    w = np.empty(face_area_m2.shape[0])
+    for f in range(face_area_m2.shape[0]):
+        area = face_area_m2[f]
+        v_face = face_flux_m3_s[f] / area if area > 0.0 else 0.0
+        w[f] = (1.0 - min(area / tube_area_m2, 0.95)) * v_face
+    return c, v, w
+
+
 def face_fluxes(slot, lower_volume_m3, x_m, v_m_s, radius_m, z_top_m, bin_width_m, n_bins):
     """Grain area and grain volume flux through each bin face (planes at depths f h, f = 0..n).
 
@@ -285,6 +317,7 @@ JIT_OPTIONS = {
     "bin_particles": _FAST,
     "bin_particles_and_faces": _FAST,
     "face_fluxes": _FAST,
+    "bin_averages": {},
     "split_to_particles": _FAST,
     "max_two_bins": {},
     "bin_particles_general": {},
@@ -292,6 +325,7 @@ JIT_OPTIONS = {
 }
 
 _BINS2 = "UniTuple(f8[::1], 2)"
+_BINS3 = "UniTuple(f8[::1], 3)"
 _BINS4 = "UniTuple(f8[::1], 4)"
 NATIVE_SIGNATURES = {
     "cap_volume": ("f8(f8, f8)",),
@@ -301,6 +335,8 @@ NATIVE_SIGNATURES = {
     "bin_particles_and_faces": (
         _BINS4 + "(f8[:, ::1], f8[:, ::1], f8[::1], f8, f8, intp, intp[::1], f8[::1])",
         _BINS4 + "(f8[:, :], f8[:, :], f8[:], f8, f8, intp, intp[:], f8[:])"),
+    "bin_averages": (_BINS3 + "(f8[::1], f8[::1], f8[::1], f8[::1], f8, f8)",
+                     _BINS3 + "(f8[:], f8[:], f8[:], f8[:], f8, f8)"),
     "face_fluxes": (
         _BINS2 + "(intp[::1], f8[::1], f8[:, ::1], f8[:, ::1], f8[::1], f8, f8, intp)",
         _BINS2 + "(intp[:], f8[:], f8[:, :], f8[:, :], f8[:], f8, f8, intp)"),

@@ -168,8 +168,9 @@ def block_ratios(steps, stamps_s, first_step, block_steps, skip=2):
     """Per pair of adjacent blocks (coupling on, then off): mean step time on / off.
 
     Step k's time is the stamp at k minus the stamp at k − 1. The first ``skip`` steps of each
-    block are left out (the step that switches pays for the air advancing over the whole
-    preceding off block). Returns the array of pair ratios.
+    block are left out (transients of the switch); with a refresh every N > 1 steps and blocks
+    of whole refresh periods use ``skip=0``, or the refresh weighs more than 1/N. Returns the
+    array of pair ratios.
     """
     import numpy as np
 

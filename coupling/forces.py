@@ -35,6 +35,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from continuum.relations import GRAIN_DENSITY_KG_M3
+from coupling import _kernels_air
+from coupling.native import kernel as _kernel
+
+# the loop over bins is a compiled kernel (coupling/_kernels_air.py): the hook calls it every
+# refresh, where a dozen numpy operations on 40-element arrays cost more than the arithmetic
+_force_coefficients = _kernel(_kernels_air, "force_coefficients", __name__)
 
 __all__ = ["bin_force_coefficients", "drag_coefficient_per_volume", "CouplingIntervalCheck",
            "check_coupling_interval"]
@@ -69,11 +75,9 @@ def bin_force_coefficients(c, grain_velocity_m_s, pressure_gradient_pa_m, permea
     b_n_s_m4 : (n,) array
         β / c, N·s/m⁴: B_i = Σ_j V_ij b_j is bead i's drag coefficient, N·s/m.
     """
-    c_eff = np.maximum(np.asarray(c, dtype=float), c_floor)
-    beta = drag_coefficient_per_volume(c, permeability_m2, viscosity_pa_s, c_floor)
-    b = beta / c_eff
-    a = (-np.asarray(pressure_gradient_pa_m) + beta * np.asarray(grain_velocity_m_s)) / c_eff
-    return a, b
+    arrays = [np.asarray(x, dtype=float) for x in (c, grain_velocity_m_s, pressure_gradient_pa_m,
+                                                   permeability_m2)]
+    return _force_coefficients(*arrays, float(viscosity_pa_s), float(c_floor))
 
 
 @dataclass(frozen=True)

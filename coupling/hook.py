@@ -59,8 +59,8 @@ import numpy as np
 from continuum.relations import (carman_kozeny_permeability, mixture_sound_speed,
                                  pressure_diffusivity)
 from coupling.air import AirColumn, permeability_per_bin
-from coupling.binning import (bin_particles_and_faces, bin_particles_general, max_two_bins,
-                              split_to_particles, split_to_particles_general)
+from coupling.binning import (bin_averages, bin_particles_and_faces, bin_particles_general,
+                              max_two_bins, split_to_particles, split_to_particles_general)
 from coupling.forces import bin_force_coefficients, check_coupling_interval
 from coupling.instruments import Recorder
 from coupling.params import AirParams
@@ -323,18 +323,15 @@ class AirCoupling:
             vol, mom = summed[:nb], summed[nb:2 * nb]
             if area is not None:
                 area, flux = summed[2 * nb:3 * nb + 1], summed[3 * nb + 1:]
-        self.c = vol / self.bin_volume_m3
-        filled = vol > 1e-9 * self.bin_volume_m3
-        self.v = np.where(filled, mom / np.where(filled, vol, 1.0), 0.0)
         if area is None:
+            self.c = vol / self.bin_volume_m3
+            filled = vol > 1e-9 * self.bin_volume_m3
+            self.v = np.where(filled, mom / np.where(filled, vol, 1.0), 0.0)
             self.face_advection = None
         else:
-            # air carried through face f: (1 − c_f) v_f with c_f = cut area / π R² and
-            # v_f = cut-area-weighted bead velocity; a face no bead cuts carries no grain flux
-            c_face = area / self.area_m2
-            cut = area > 0.0
-            v_face = np.where(cut, flux / np.where(cut, area, 1.0), 0.0)
-            self.face_advection = (1.0 - np.minimum(c_face, 0.95)) * v_face
+            # c, v̄, and the air the grains carry through each face, (1 − c_f) v_f
+            self.c, self.v, self.face_advection = bin_averages(
+                vol, mom, area, flux, self.bin_volume_m3, self.area_m2)
 
     def _apply_forces(self, engine) -> None:
         col = self.column

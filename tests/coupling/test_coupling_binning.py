@@ -133,3 +133,20 @@ def test_face_fluxes_are_the_rate_of_change_of_bin_volumes():
     rate = (vol1 - vol0) / dt
     np.testing.assert_allclose(rate, -(flux[1:] - flux[:-1]), rtol=1e-4,
                                atol=1e-4 * np.abs(flux).max())
+
+
+def test_bin_averages_of_the_binned_sums():
+    """c = V/V_bin, v̄ = ΣVv/V (0 in an empty bin), face advection (1 − min(c_f, 0.95)) v_f
+    (0 through a face no bead cuts), as the hook used to compute them with numpy."""
+    from coupling.binning import bin_averages
+
+    v_bin, area_tube = 2.0e-9, 7.0e-6
+    vol = np.array([1.2e-9, 0.0, 1e-19, 0.9e-9])
+    mom = np.array([2.4e-12, 0.0, 1e-22, -0.45e-12])
+    area = np.array([0.0, 3.5e-6, 0.0, 7.0e-6, 1.0e-6])
+    flux = np.array([0.0, 7.0e-9, 0.0, 1.4e-8, -1.0e-9])
+    c, v, w = bin_averages(vol, mom, area, flux, v_bin, area_tube)
+    np.testing.assert_array_equal(c, vol / v_bin)
+    np.testing.assert_allclose(v, [2e-3, 0.0, 0.0, -0.5e-3], rtol=1e-15)   # ≤ 1e-9 V_bin: 0
+    np.testing.assert_allclose(w, [0.0, 0.5 * 2e-3, 0.0, 0.05 * 2e-3, (1 - 1 / 7) * -1e-3],
+                               rtol=1e-15)
