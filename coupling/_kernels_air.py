@@ -194,8 +194,22 @@ def force_coefficients(c, grain_velocity_m_s, pressure_gradient_pa_m, permeabili
     return a, b
 
 
+def carman_kozeny_bins(c, c_floor, grain_diameter_m, scale):
+    """Carman–Kozeny permeability per bin, m² (SPEC §4.5): s (1 − c)³ d² / (180 c²) at c
+    floored at ``c_floor`` (continuum.relations.carman_kozeny_permeability, as one loop: the
+    hook evaluates it every refresh)."""
+    n = c.shape[0]
+    k = np.empty(n)
+    d2 = grain_diameter_m * grain_diameter_m
+    for j in range(n):
+        cj = max(c[j], c_floor)
+        phi = 1.0 - cj
+        k[j] = phi * phi * phi * d2 / (180.0 * (cj * cj)) * scale
+    return k
+
+
 JIT_OPTIONS = {"_thomas": {}, "_faces": {}, "_density_and_faces": {}, "air_step": {},
-               "face_gradients": {}, "force_coefficients": {}}
+               "face_gradients": {}, "force_coefficients": {}, "carman_kozeny_bins": {}}
 
 NATIVE_SIGNATURES = {
     "air_step": (
@@ -204,6 +218,7 @@ NATIVE_SIGNATURES = {
         "UniTuple(f8[::1], 3)(f8[:], f8[:], f8[:], f8[:], f8, f8, f8, f8, f8, f8,"
         " intp, f8, intp, f8, intp)"),
     "face_gradients": ("f8[::1](f8[::1], f8, f8, f8)", "f8[::1](f8[:], f8, f8, f8)"),
+    "carman_kozeny_bins": ("f8[::1](f8[::1], f8, f8, f8)", "f8[::1](f8[:], f8, f8, f8)"),
     "force_coefficients": (
         "UniTuple(f8[::1], 2)(f8[::1], f8[::1], f8[::1], f8[::1], f8, f8)",
         "UniTuple(f8[::1], 2)(f8[:], f8[:], f8[:], f8[:], f8, f8)"),

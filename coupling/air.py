@@ -43,7 +43,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from continuum.relations import carman_kozeny_permeability
 from coupling import _kernels_air as _src
 from coupling._kernels_air import CLOSED, OPEN
 from coupling.native import kernel as _kernel
@@ -58,6 +57,7 @@ REFERENCE_TEMPERATURE_K = 293.15            # 20 °C: sets ρ_ref = p₀/(R T); 
 # coupling/native.py runs them ahead-of-time compiled (no numba in the process) or with njit.
 air_step = _kernel(_src, "air_step", __name__)
 face_gradients = _kernel(_src, "face_gradients", __name__)
+carman_kozeny_bins = _kernel(_src, "carman_kozeny_bins", __name__)
 
 
 def permeability_per_bin(c, params):
@@ -70,10 +70,9 @@ def permeability_per_bin(c, params):
     params : coupling.params.AirParams
     """
     if params.permeability == "fixed":
-        k = np.full(np.shape(c), float(params.permeability_m2))
-    else:
-        k = carman_kozeny_permeability(np.maximum(c, params.c_floor), params.grain_diameter_m)
-    return k * params.permeability_scale
+        return np.full(np.shape(c), float(params.permeability_m2)) * params.permeability_scale
+    return carman_kozeny_bins(np.asarray(c, dtype=float), float(params.c_floor),
+                              float(params.grain_diameter_m), float(params.permeability_scale))
 
 
 class AirColumn:
@@ -154,7 +153,7 @@ class AirColumn:
                                  self.rho_ref_kg_m3, self.top_kind, self.top_p_pa,
                                  self.bot_kind, self.bot_p_pa,
                                  int(self.params.newton_iterations))
-        if not np.all(mass > 0.0):
+        if not mass.min() > 0.0:
             raise FloatingPointError(
                 "air mass went non-positive in bins "
                 f"{np.flatnonzero(mass <= 0.0).tolist()}: time step {dt_s} s too large for "
@@ -210,7 +209,10 @@ class AirColumn:
         """Air volume flux entering through the top, m/s (superficial, at the top end's density;
         the paper's Q_a/(π R²)). Positive = air flowing down into the column."""
         p_top, _ = self.end_pressures()
-        return float(self.face_flux_kg_m2_s[0] / self.density(p_top))
+        # the equation of state on a float (the hook asks every refresh; numpy on a scalar
+        # costs several µs)
+        rho_top = self.rho_ref_kg_m3 * (p_top / self.p_ref_pa) ** (1.0 / self.n_exp)
+        return float(self.face_flux_kg_m2_s[0]) / rho_top
 
     def diffusivity_m2_s(self):
         """Pressure diffusivity D = n p K/(φ η_a) per bin, m²/s (SPEC §4.4 with γ → n)."""

@@ -128,6 +128,7 @@ class Library:
             raise LibraryError("lammps_open returned a NULL handle")
         self._handle = handle
         self._views = {}          # (kind, name) → (address, n, view): see _view
+        self._global_refs = {}    # name → ctypes view of the global (see extract_global)
 
     # ---------------------------------------------------------------- lifecycle
     @property
@@ -147,6 +148,7 @@ class Library:
             self._lib.lammps_close(self._handle)
             self._handle = None
             self._views = {}
+            self._global_refs = {}
 
     def __enter__(self) -> "Library":
         return self
@@ -161,21 +163,30 @@ class Library:
         An invalid command makes LIGGGHTS exit the process (see module docstring).
         """
         self._lib.lammps_command(self.handle, line.encode())
+        if line.split()[:1] == ["clear"]:
+            self._global_refs = {}      # `clear` rebuilds the Atom and Update objects
 
     def file(self, path: str | os.PathLike) -> None:
         """Execute an input file (``lammps_file``)."""
         self._lib.lammps_file(self.handle, os.fsencode(path))
+        self._global_refs = {}          # it may have said `clear`
 
     # ---------------------------------------------------------------- globals
     def extract_global(self, name: str):
         """A global scalar (``lammps_extract_global``): dt, atime, ntimestep, natoms, nlocal, nghost."""
-        ctype = _GLOBALS.get(name)
-        if ctype is None:
-            raise LibraryError(f"unknown global {name!r}; known: {sorted(_GLOBALS)}")
-        ptr = self._lib.lammps_extract_global(self.handle, name.encode())
-        if not ptr:
-            raise LibraryError(f"lammps_extract_global({name!r}) returned NULL")
-        return ctype.from_address(ptr).value
+        ref = self._global_refs.get(name)
+        if ref is None:
+            # the pointer is to a member of LAMMPS' Atom or Update object (&atom->nlocal, …),
+            # which live until `clear`: a ctypes view of it is read for ≈ 0.1 µs, where the
+            # C call costs several (the air coupling reads nlocal seven times per refresh)
+            ctype = _GLOBALS.get(name)
+            if ctype is None:
+                raise LibraryError(f"unknown global {name!r}; known: {sorted(_GLOBALS)}")
+            ptr = self._lib.lammps_extract_global(self.handle, name.encode())
+            if not ptr:
+                raise LibraryError(f"lammps_extract_global({name!r}) returned NULL")
+            ref = self._global_refs[name] = ctype.from_address(ptr)
+        return ref.value
 
     def get_natoms(self) -> int:
         """Total number of atoms on all ranks (``lammps_get_natoms``; 64-bit via extract_global)."""

@@ -201,3 +201,17 @@ def test_porosity_noise_does_not_drive_pressure_noise():
     assert exact < 0.5
     assert trapped < 5.0
     assert centre > 50 * exact
+
+
+def test_permeability_per_bin_is_carman_kozeny_at_the_floored_fraction():
+    """The compiled per-bin permeability (coupling/_kernels_air.py) is SPEC §4.5's formula
+    (continuum.relations) at max(c, c_floor), times the scale, to round-off."""
+    from continuum.relations import carman_kozeny_permeability
+    from coupling.air import permeability_per_bin
+    from coupling.params import AirParams
+
+    params = AirParams(permeability_scale=0.01)
+    c = np.array([0.0, 0.01, 0.2, 0.55, 0.62, 0.9])
+    expected = carman_kozeny_permeability(np.maximum(c, params.c_floor),
+                                          params.grain_diameter_m) * 0.01
+    np.testing.assert_allclose(permeability_per_bin(c, params), expected, rtol=1e-14)
