@@ -9,7 +9,7 @@ from __future__ import annotations
 from dem.hooks import PassiveHook
 
 __all__ = ["PeakMemory", "FixesOnly", "StepClock", "toggled_air_coupling", "bench_child",
-           "same_run_child", "block_ratios"]
+           "same_run_child", "block_ratios", "ForceFixAB", "force_fix_child"]
 
 
 class PeakMemory(PassiveHook):
@@ -187,3 +187,57 @@ def block_ratios(steps, stamps_s, first_step, block_steps, skip=2):
         if on.size and off.size:
             ratios.append(float(np.mean(on) / np.mean(off)))
     return np.array(ratios)
+
+
+class ForceFixAB(PassiveHook):
+    """The air force's fixes against the uncoupled deck, inside one process (benchmarks/
+    force_fix.py): at the start of the plugged stage it alternates, in ``rounds`` rounds of
+    ``steps``-step runs (the order reversed every other round), the deck's own ``fix gravity``
+    ("gravity", uncoupled), the compiled linear force with gravity folded in ("folded",
+    coupling/hook.py) and LIGGGHTS' ``couple/cfd/force/implicit`` beside ``fix gravity``
+    ("implicit", the fallback). The fields are zero: the per-bead arithmetic costs the same
+    at any value. The bed is plugged and at rest, so the configs step the same physics."""
+
+    name = "force_fix_ab"
+    stages = frozenset({"static"})
+
+    def __init__(self, rounds=10, steps=200):
+        self.rounds, self.steps = int(rounds), int(steps)
+        self.per_step_s = {"gravity": [], "folded": [], "implicit": []}
+
+    def start(self, engine, time_s, run_dir):
+        import time
+
+        from coupling.hook import air_force_commands, bind_air_force
+        from dem.deck import GRAVITY_FIX, GRAVITY_M_S2
+
+        gravity = f"fix {GRAVITY_FIX} all gravity {GRAVITY_M_S2:.10g} vector 0.0 0.0 -1.0"
+        switch_on = {"gravity": [], "folded": air_force_commands(True),
+                     "implicit": air_force_commands(False)}
+        # unfixing couple/cfd/force/implicit also deletes the fields it registered
+        switch_off = {"gravity": [], "folded": ["unfix air_force", "unfix air_drag_b",
+                                                "unfix air_force_a", gravity],
+                      "implicit": ["unfix air_force", "unfix air_coupling"]}
+        order = ("gravity", "folded", "implicit")
+        engine.run(self.steps, pre=True)          # warm-up: the first run's neighbour build
+        for r in range(self.rounds):
+            for config in (order if r % 2 == 0 else order[::-1]):
+                engine.commands(switch_on[config])
+                if config == "folded":
+                    bind_air_force(engine)
+                engine.run(0, pre=True)
+                t0 = time.perf_counter()
+                engine.run(self.steps, pre=False)
+                self.per_step_s[config].append((time.perf_counter() - t0) / self.steps)
+                engine.commands(switch_off[config])
+
+    def finish(self, run_dir):
+        return {"per_step_s": self.per_step_s, "steps": self.steps}
+
+
+def force_fix_child(cfg_mapping, run_dir, rounds, steps):
+    from dem.config import config_from_mapping
+    from dem.run import run_section_inprocess
+
+    return run_section_inprocess(config_from_mapping(cfg_mapping), run_dir,
+                                 hooks=[ForceFixAB(rounds, steps)])

@@ -30,9 +30,9 @@ The shim binds a ``fix external`` to one of two C++ callbacks:
   order, but it reads 2 per-bead fields instead of 7, and it can be switched off and on inside
   a run (the benchmark's same-run comparison). Optionally it also adds the weight m g_z in the
   same loop (then ``fix gravity`` is removed): on this machine one pass over 30k beads' forces
-  costs ≈ 1 % of a dense section's step (a C++ loop like ``fix gravity``'s: 78 µs cold in
-  L2, against a 7.6 ms step), so folding gravity in makes the air force cost ≈ 0.5 % instead
-  of ≈ 1.5 %.
+  costs ≈ 1 % of a dense section's step (a C++ loop like ``fix gravity``'s: 78 µs with the
+  caches flushed, against a 7.6 ms step; the air force's loop 120 µs), so folding gravity in
+  makes the air force cost ≈ 0.5 % instead of ≈ 1.5 % (coupling/hook.py uses it).
 
 What the fix does with its own force array: ``pf/callback Ncall Napply`` adds ``fexternal`` to
 every bead's force every Napply steps. granpipe's forces never go through it, so dem asks for
@@ -56,7 +56,8 @@ import subprocess
 import tempfile
 from pathlib import Path
 
-__all__ = ["PYTHON_STEP_TYPE", "load_shim", "shim_error", "native_cache_dir", "SHIM_SOURCE"]
+__all__ = ["PYTHON_STEP_TYPE", "SHIM_ERRORS", "load_shim", "shim_error", "native_cache_dir",
+           "SHIM_SOURCE"]
 
 #: The Python side of a gate: ``f(step)`` with the int64 step number (LAMMPS_SMALLBIG bigint).
 PYTHON_STEP_TYPE = ctypes.CFUNCTYPE(None, ctypes.c_int64)
