@@ -121,8 +121,10 @@ class AirColumn:
         self.permeability_m2 = permeability_per_bin(c, params)
 
     def density(self, p_pa):
-        """Air density, kg/m³, at pressure p_pa from the equation of state."""
-        return self.rho_ref_kg_m3 * (np.asarray(p_pa) / self.p_ref_pa) ** (1.0 / self.n_exp)
+        """Air density, kg/m³, at pressure p_pa (a float or an array) from the equation of
+        state; a float stays a float (the hook asks for the top end's every refresh, where
+        numpy on a scalar costs several µs)."""
+        return self.rho_ref_kg_m3 * (p_pa / self.p_ref_pa) ** (1.0 / self.n_exp)
 
     def step(self, dt_s, particle_fraction, grain_velocity_m_s, face_advection_m_s=None):
         """Advance by ``dt_s`` with the new binned c and v̄ (downward positive).
@@ -209,10 +211,7 @@ class AirColumn:
         """Air volume flux entering through the top, m/s (superficial, at the top end's density;
         the paper's Q_a/(π R²)). Positive = air flowing down into the column."""
         p_top, _ = self.end_pressures()
-        # the equation of state on a float (the hook asks every refresh; numpy on a scalar
-        # costs several µs)
-        rho_top = self.rho_ref_kg_m3 * (p_top / self.p_ref_pa) ** (1.0 / self.n_exp)
-        return float(self.face_flux_kg_m2_s[0]) / rho_top
+        return float(self.face_flux_kg_m2_s[0]) / self.density(p_top)
 
     def diffusivity_m2_s(self):
         """Pressure diffusivity D = n p K/(φ η_a) per bin, m²/s (SPEC §4.4 with γ → n)."""

@@ -101,7 +101,7 @@ class StepClock(PassiveHook):
     in_run = True
 
     def __init__(self, toggle=None, block_steps=100):
-        self.steps, self.stamps, self.cpu_stamps = [], [], []
+        self.steps, self.stamps = [], []
         self.toggle, self.block_steps = toggle, int(block_steps)
         self.first_step = None
 
@@ -113,14 +113,12 @@ class StepClock(PassiveHook):
 
         self.steps.append(int(step))
         self.stamps.append(time.perf_counter())
-        self.cpu_stamps.append(time.thread_time())
         if self.toggle is not None:
             block = (int(step) + 1 - self.first_step) // self.block_steps
             self.toggle.set_coupled(engine, block % 2 == 0)
 
     def finish(self, run_dir):
-        return {"steps": self.steps, "stamps_s": self.stamps, "cpu_stamps_s": self.cpu_stamps,
-                "first_step": self.first_step}
+        return {"steps": self.steps, "stamps_s": self.stamps, "first_step": self.first_step}
 
 
 def toggled_air_coupling(air_params, section_config):
@@ -208,16 +206,18 @@ class ForceFixAB(PassiveHook):
     def start(self, engine, time_s, run_dir):
         import time
 
-        from coupling.hook import air_force_commands, bind_air_force
+        from coupling.hook import (FIELD_DRAG, FIELD_FORCE_UP, FORCE_FIX, air_force_commands,
+                                   bind_air_force)
         from dem.deck import GRAVITY_FIX, GRAVITY_M_S2
 
         gravity = f"fix {GRAVITY_FIX} all gravity {GRAVITY_M_S2:.10g} vector 0.0 0.0 -1.0"
         switch_on = {"gravity": [], "folded": air_force_commands(True),
                      "implicit": air_force_commands(False)}
         # unfixing couple/cfd/force/implicit also deletes the fields it registered
-        switch_off = {"gravity": [], "folded": ["unfix air_force", "unfix air_drag_b",
-                                                "unfix air_force_a", gravity],
-                      "implicit": ["unfix air_force", "unfix air_coupling"]}
+        switch_off = {"gravity": [],
+                      "folded": [f"unfix {FORCE_FIX}", f"unfix {FIELD_DRAG}",
+                                 f"unfix {FIELD_FORCE_UP}", gravity],
+                      "implicit": [f"unfix {FORCE_FIX}", "unfix air_coupling"]}
         order = ("gravity", "folded", "implicit")
         engine.run(self.steps, pre=True)          # warm-up: the first run's neighbour build
         for r in range(self.rounds):

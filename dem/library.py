@@ -260,9 +260,9 @@ class Library:
         """View (nlocal, ncol) of a per-atom array compute (``lammps_extract_compute(h, id, 1, 2)``)."""
         ptr = self._lib.lammps_extract_compute(self.handle, compute_id.encode(), 1, 2)
         return self._peratom_rows(ptr, f"lammps_extract_compute({compute_id!r}, per-atom array)",
-                                  ncol, nlocal)
+                                  ncol, nlocal, key=("compute", compute_id))
 
-    def _peratom_rows(self, ptr, what: str, ncol: int, nlocal: int | None, key=None) -> np.ndarray:
+    def _peratom_rows(self, ptr, what: str, ncol: int, nlocal: int | None, key) -> np.ndarray:
         """(nlocal, ncol) view of a LAMMPS ``double **`` per-atom array (contiguous rows)."""
         if not ptr:
             raise LibraryError(f"{what} returned NULL")
@@ -270,9 +270,6 @@ class Library:
         if n == 0:
             return np.empty((0, ncol))
         row0 = ctypes.c_void_p.from_address(ptr).value
-        if key is None:
-            return np.ctypeslib.as_array(ctypes.cast(row0, ctypes.POINTER(ctypes.c_double)),
-                                         shape=(n, ncol))
         return self._view(key + (ncol,), row0, n, ncol, ctypes.c_double)
 
     def extract_fix_scalar(self, fix_id: str) -> float:
