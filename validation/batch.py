@@ -65,7 +65,7 @@ resumed from it instead of starting over.
 
 Results table
 -------------
-``results.csv`` (and ``results.parquet`` when pyarrow is importable): one row per run of the
+``results.csv`` and ``results.parquet``: one row per run of the
 sweep, with every swept key as a column, status, J and its confidence interval
 (validation/closure.py), decompaction and blockage front speeds with intervals and the regime
 number L·v_sound/D (validation/fronts.py, SPEC §7 — every short-section front speed is
@@ -854,16 +854,11 @@ def collect_results(out_dir):
 
 
 def write_results(table, out_dir):
-    """Write results.csv (always) and results.parquet (if pyarrow is importable), atomically."""
+    """Write results.csv and results.parquet (pyarrow, a declared dependency), atomically."""
     from dem.output import atomic_write_text
 
     out_dir = Path(out_dir)
     csv_path = atomic_write_text(out_dir / RESULTS_CSV, table.to_csv(index=False, float_format="%.9g"))
-    pq_path = None
-    try:
-        import pyarrow  # noqa: F401 — optional: Parquet only when available
-    except ImportError:
-        return csv_path, None
     pq_path = out_dir / RESULTS_PARQUET
     tmp = out_dir / f".{RESULTS_PARQUET}.tmp{os.getpid()}"
     frame = table.copy()
