@@ -8,17 +8,15 @@ from continuum import relations
 
 
 def test_sound_speed_at_c_0615_matches_hand_value():
-    # v² = γ p₀ / (ρ c (1 − c)) = 1.4e5 / (2500 · 0.615 · 0.385) = 236.5 m²/s²
-    hand = math.sqrt(1.4e5 / (2500.0 * 0.615 * 0.385))
-    assert hand == pytest.approx(15.38, abs=0.005)
-    assert relations.mixture_sound_speed(0.615) == pytest.approx(hand, rel=1e-12)
+    # v² = γ p₀ / (ρ c (1 − c)) = 1.4e5 / (2500 · 0.615 · 0.385) = 1.4e5 / 591.94 = 236.51 m²/s²,
+    # v = 15.379 m/s (worked by hand; not the formula re-evaluated)
+    assert relations.mixture_sound_speed(0.615) == pytest.approx(15.379, abs=5e-4)
 
 
 def test_carman_kozeny_at_c_063_matches_hand_value():
-    # K = 0.37³ · (175e-6)² / (180 · 0.63²) = 0.050653 · 3.0625e-8 / 71.442 = 2.171e-11 m²
-    hand = 0.37 ** 3 * (175e-6) ** 2 / (180.0 * 0.63 ** 2)
-    assert hand == pytest.approx(2.17e-11, rel=2e-3)
-    assert relations.carman_kozeny_permeability(0.63) == pytest.approx(hand, rel=1e-12)
+    # K = 0.37³ · (175e-6)² / (180 · 0.63²) = 0.050653 · 3.0625e-8 / 71.442 = 2.1713e-11 m²
+    # (worked by hand; not the formula re-evaluated)
+    assert relations.carman_kozeny_permeability(0.63) == pytest.approx(2.1713e-11, rel=1e-4)
 
 
 def test_pressure_diffusivity_at_paper_defaults():
@@ -32,7 +30,7 @@ def test_isentropic_slopes_and_the_600_pa_reading():
     # the paper's line γ p₀/(1 − c̄) gives only 378 Pa: smaller by the factor c
     assert relations.isentropic_slope_paper(0.63) * 1e-3 == pytest.approx(378.4, abs=0.1)
     ratio = relations.isentropic_slope_consistent(0.63) / relations.isentropic_slope_paper(0.63)
-    assert ratio == pytest.approx(1.0 / 0.63, rel=1e-12)
+    assert ratio == pytest.approx(1.5873, rel=1e-4)          # 1 / 0.63
 
 
 def test_blockage_front_speed_from_mass_balance():
@@ -41,6 +39,6 @@ def test_blockage_front_speed_from_mass_balance():
 
 
 def test_diffusion_length_and_vectorisation():
-    assert relations.diffusion_length(0.4, 0.025) == pytest.approx(0.1, rel=1e-12)
+    assert relations.diffusion_length(0.4, 0.025) == pytest.approx(0.1, rel=1e-12)   # √(0.4 · 0.025)
     c = np.array([0.6, 0.615, 0.63])
     assert relations.mixture_sound_speed(c).shape == (3,)
