@@ -10,8 +10,16 @@ Every check runs LIGGGHTS through dem's protocol (cached settled bed → plugged
 2. Steady permeation (open ends, isothermal, p_top = p₀ + Δp): mass flux against the
    compressible-Darcy solution for K(z) piecewise constant on the measured c(z):
    F = ρ_ref (p_a² − p_b²) / (2 η_a p_ref ∫ dz/K). 1 %. Also p² linear in ∫ dz/K.
-3. Momentum: the total air force in the beads' LIGGGHTS per-atom fields, Σ_i (a_i − b_i v_z,i),
-   against π R² (p_bottom − p_top), at every refresh of check 2's run. Round-off (1e-9).
+3. Momentum: the air force LIGGGHTS actually applies, against π R² (p_bottom − p_top), at
+   every refresh of check 2's run. Measured from LIGGGHTS' own per-atom force array: at each
+   refresh the beads' forces are evaluated twice at the same positions and velocities
+   (``run 0``), with the air's per-atom fields zeroed and with them as written, and the
+   difference Σ_i (f_z,i^air − f_z,i^no air) is the force the engine added (contacts, walls
+   and gravity cancel exactly: same positions, same contact history). Not the hook's own sum
+   of its arrays, which equals π R² Δp by construction: this fails if LIGGGHTS does not apply
+   the fields (fix not bound, wrong field, gravity folded in twice). Round-off (1e-9): the two
+   evaluations differ only by the air force added to each bead's force; measured 8e-16 on a
+   2 mm section (tests/coupling/test_coupling_verify.py).
 4. Isentropic response in the trapped regime (K scaled, SPEC §7): δp/δc during the fast
    decompaction after opening, against γ p₀/(c̄(1 − c̄)) (the consistent slope; the paper's
    γ p₀/(1 − c̄) is printed beside it). 20 %.
@@ -75,6 +83,14 @@ class CheckResult:
                 f"{self.tolerance:.3g} (relative), regime L·v_sound/D = {self.regime_number:.3g}")
 
 
+# relative tolerances of the checks (module docstring gives the reason for each)
+DIFFUSION_TOLERANCE = 0.05
+PERMEATION_TOLERANCE = 0.01
+MOMENTUM_TOLERANCE = 1e-9
+ISENTROPIC_TOLERANCE = 0.2
+FRONT_TOLERANCE = 0.2
+
+
 def _rel(measured, expected):
     return abs(measured - expected) / abs(expected) if expected else float("inf")
 
@@ -83,13 +99,50 @@ def _rel(measured, expected):
 class TracingAirCoupling(AirCoupling):
     """AirCoupling that also keeps a trace of each refresh (for the static checks)."""
 
-    track_total_force = True      # check 3 compares the per-atom force sum with πR²Δp
+    track_total_force = True      # the hook's own Σ (a − b v_z), beside the applied force
 
-    def __init__(self, air_params, section_config, initial_pressure_pa=None, record=True):
+    def __init__(self, air_params, section_config, initial_pressure_pa=None, record=True,
+                 measure_applied_force=False):
         super().__init__(air_params, section_config, initial_pressure_pa, record)
+        # check 3: measure the force LIGGGHTS applies (two `run 0` per refresh), which needs
+        # the refresh between runs, not inside one
+        self.measure_applied_force = bool(measure_applied_force)
+        if self.measure_applied_force:
+            self.in_run = False
         self.trace = {"time_s": [], "pressure_pa": [], "c": [], "v": [], "w_face_m_s": [],
-                      "force_up_n": [],
+                      "force_up_n": [], "applied_force_up_n": [],
                       "expected_force_up_n": [], "face_flux_kg_m2_s": []}
+
+    def _air_fields(self, engine):
+        """The per-atom views the air force is read from (coupling/hook.py, both fix paths)."""
+        from coupling.hook import (FIELD_DRAG, FIELD_DRAG_COEFFICIENT, FIELD_EXPLICIT_FORCE,
+                                   FIELD_FORCE_UP)
+        if self.native_force:
+            return [engine.extract_fix_peratom(FIELD_FORCE_UP), engine.extract_fix_peratom(FIELD_DRAG)]
+        return [engine.extract_fix_peratom_array(FIELD_EXPLICIT_FORCE, 3),
+                engine.extract_fix_peratom(FIELD_DRAG_COEFFICIENT)]
+
+    def applied_force_up_n(self, engine) -> float:
+        """Σ_i f_z,i with the air minus without it, from LIGGGHTS' force array (module
+        docstring, check 3). Leaves the fields and the force array as they were written."""
+        ids = np.asarray(engine.ids()).copy()
+        saved = [np.array(f, copy=True) for f in self._air_fields(engine)]
+        for f in self._air_fields(engine):
+            f[...] = 0.0
+        engine.run(0, pre=True)
+        f_off = float(np.sum(engine.forces()[:, 2]))
+        # restore by id: the setup may have sorted the atoms
+        now = np.asarray(engine.ids())
+        order = np.argsort(ids)
+        where = order[np.searchsorted(ids, now, sorter=order)]
+        for f, old in zip(self._air_fields(engine), saved):
+            f[...] = old[where]
+        engine.run(0, pre=True)                  # leaves f as the next step expects it
+        f_on = float(np.sum(engine.forces()[:, 2]))
+        total = f_on - f_off
+        if engine.comm is not None:
+            total = float(engine.allreduce_sum(total))
+        return total
 
     def _log(self, time_s):
         t = self.trace
@@ -108,6 +161,8 @@ class TracingAirCoupling(AirCoupling):
 
     def after_steps(self, engine, step, time_s):
         super().after_steps(engine, step, time_s)
+        if self.measure_applied_force:
+            self.trace["applied_force_up_n"].append(self.applied_force_up_n(engine))
         self._log(time_s)
 
     def finish(self, run_dir):
@@ -181,7 +236,8 @@ def _verify_child(cfg_mapping, run_dir, air_mapping, options, cache_dir=None, pr
         if options.get("cosine_amplitude_pa"):
             amp, length = options["cosine_amplitude_pa"], options["column_length_m"]
             initial = lambda z: params.p0_pa + amp * np.cos(np.pi * z / length)  # noqa: E731
-        hooks.append(TracingAirCoupling(params, cfg, initial, record=True))
+        hooks.append(TracingAirCoupling(params, cfg, initial, record=True,
+                                        measure_applied_force=options.get("measure_applied_force", False)))
     if options.get("track_front"):
         hooks.append(FrontTracker(cfg, options.get("track_interval_steps", 4)))
     return run_section_inprocess(cfg, run_dir, cache_dir=cache_dir, hooks=hooks, progress=progress)
@@ -434,7 +490,8 @@ def run_verify(quick=True, out_dir=None, cache_dir=None):
     p1 = AirParams.from_mapping(air1)
     d_exp, d_cbar = expected_mode_diffusivity(c_prof, length, h, P0_PA)
     results.append(CheckResult(
-        "1 pressure diffusion, fitted D", d_fit, d_exp, 0.05, _rel(d_fit, d_exp) <= 0.05,
+        "1 pressure diffusion, fitted D", d_fit, d_exp, DIFFUSION_TOLERANCE,
+        _rel(d_fit, d_exp) <= DIFFUSION_TOLERANCE,
         regime_number_of(p1, length, c_bar), "m²/s",
         {"c_bar": c_bar, "D_at_c_bar_m2_s": d_cbar, "samples_used": n_used,
          "amplitude_pa": [float(a) for a in amp[:n_used]]}))
@@ -442,7 +499,8 @@ def run_verify(quick=True, out_dir=None, cache_dir=None):
     # --- 2./3. steady permeation, isothermal, open ends, Δp at the top; momentum on every refresh
     dp = 50.0
     air2 = {"thermodynamics": "isothermal", "top_pressure_pa": P0_PA + dp, "sample_interval_s": 10 * dt}
-    s2 = _run(_with_protocol(section, 800 * dt, dt), out_dir / "permeation", air2, {},
+    s2 = _run(_with_protocol(section, 800 * dt, dt), out_dir / "permeation", air2,
+              {"measure_applied_force": True},
               "checks 2–3 steady permeation + momentum", cache_dir)
     a2 = s2["air"]
     tr = a2["trace"]
@@ -473,17 +531,25 @@ def run_verify(quick=True, out_dir=None, cache_dir=None):
     lin = np.polyfit(s_coord, psq, 1)
     psq_dev = float(np.max(np.abs(np.polyval(lin, s_coord) - psq)) / ((P0_PA + dp) ** 2 - P0_PA ** 2))
     results.append(CheckResult(
-        "2 steady permeation, mass flux", f_meas, f_exp, 0.01, _rel(f_meas, f_exp) <= 0.01,
+        "2 steady permeation, mass flux", f_meas, f_exp, PERMEATION_TOLERANCE,
+        _rel(f_meas, f_exp) <= PERMEATION_TOLERANCE,
         regime_number_of(p2, length, c2), "kg/(m² s)",
         {"flux_spread_over_faces": float(np.ptp(flux) / abs(f_meas)),
          "p_squared_max_deviation_from_linear": psq_dev, "c_bar": c2}))
-    f_up = np.asarray(tr["force_up_n"])
-    f_upx = np.asarray(tr["expected_force_up_n"])
-    err = float(np.max(np.abs(f_up - f_upx)) / np.max(np.abs(f_upx)))
+    # the refreshes after the first (the start's fields are written before any force evaluation)
+    f_app = np.asarray(tr["applied_force_up_n"])
+    f_upx = np.asarray(tr["expected_force_up_n"])[-len(f_app):] if len(f_app) else np.zeros(0)
+    f_own = np.asarray(tr["force_up_n"])[-len(f_app):] if len(f_app) else np.zeros(0)
+    err = (float(np.max(np.abs(f_app - f_upx)) / np.max(np.abs(f_upx)))
+           if len(f_app) and np.max(np.abs(f_upx)) > 0 else float("inf"))
     results.append(CheckResult(
-        "3 momentum: Σ per-bead air force vs πR²(p_bottom − p_top)", float(f_up[-1]),
-        float(f_upx[-1]), 1e-9, err <= 1e-9, regime_number_of(p2, length, c2), "N",
-        {"max_relative_error_over_refreshes": err, "refreshes": len(f_up)}))
+        "3 momentum: air force LIGGGHTS applied vs πR²(p_bottom − p_top)",
+        float(f_app[-1]) if len(f_app) else float("nan"),
+        float(f_upx[-1]) if len(f_upx) else float("nan"), MOMENTUM_TOLERANCE,
+        err <= MOMENTUM_TOLERANCE, regime_number_of(p2, length, c2), "N",
+        {"max_relative_error_over_refreshes": err, "refreshes": len(f_app),
+         "hook_own_sum_max_relative_error": (float(np.max(np.abs(f_own - f_upx)) / np.max(np.abs(f_upx)))
+                                             if len(f_app) and np.max(np.abs(f_upx)) > 0 else None)}))
 
     # --- 4./5. trapped regime: flow runs with air at p0 and 4 p0, and without air
     scale = sizes["permeability_scale"]
@@ -516,14 +582,14 @@ def run_verify(quick=True, out_dir=None, cache_dir=None):
     sdet["paper_slope_pa"] = float(isentropic_slope_paper(c_bar, P0_PA))
     sdet["measured_over_consistent"] = slope / slope_exp
     results.append(CheckResult(
-        "4 isentropic response δp/δc (trapped regime)", slope, slope_exp, 0.2,
-        _rel(slope, slope_exp) <= 0.2, regime, "Pa", sdet))
+        "4 isentropic response δp/δc (trapped regime)", slope, slope_exp, ISENTROPIC_TOLERANCE,
+        _rel(slope, slope_exp) <= ISENTROPIC_TOLERANCE, regime, "Pa", sdet))
     c_sk = speeds["no_air"]
     v_s = float(mixture_sound_speed(c_bed, P0_PA))
     v_exp = math.hypot(v_s, c_sk)
     results.append(CheckResult(
-        "5a front speed vs √(v_sound² + c_skeleton²)", speeds["air_p0"], v_exp, 0.2,
-        _rel(speeds["air_p0"], v_exp) <= 0.2, regime, "m/s",
+        "5a front speed vs √(v_sound² + c_skeleton²)", speeds["air_p0"], v_exp, FRONT_TOLERANCE,
+        _rel(speeds["air_p0"], v_exp) <= FRONT_TOLERANCE, regime, "m/s",
         {"c_skeleton_m_s": c_sk, "v_sound_m_s": v_s, "c_bed": c_bed,
          "permeability_scale": scale, "E_pa": config_from_mapping(section).material.youngs_modulus_pa,
          "front": {k: details[k] for k in details}}))
@@ -543,7 +609,8 @@ def run_verify(quick=True, out_dir=None, cache_dir=None):
     ratio_exp = math.hypot(v_s4, c_sk) / v_exp
     ratio = speeds["air_4p0"] / speeds["air_p0"]
     results.append(CheckResult(
-        "5b front speed ratio, 4 p0 / p0", ratio, ratio_exp, 0.2, _rel(ratio, ratio_exp) <= 0.2,
+        "5b front speed ratio, 4 p0 / p0", ratio, ratio_exp, FRONT_TOLERANCE,
+        _rel(ratio, ratio_exp) <= FRONT_TOLERANCE,
         regime_number_of(AirParams(permeability_scale=scale, p0_pa=4 * P0_PA), length, c_bed), "",
         {"front_speed_4p0_m_s": speeds["air_4p0"], "front_speed_p0_m_s": speeds["air_p0"]}))
     return results

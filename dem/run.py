@@ -588,6 +588,7 @@ def run_section_inprocess(cfg: SectionConfig, run_dir, *, cache_dir=None, use_ca
             summary[hook_name(h)] = h.finish(run_dir)
         stage_steps = {"static": deck.static_steps, "flow": deck.flow_steps,
                        "blocked": deck.blocked_steps}
+        summary["n_beads_end"] = int(engine.natoms)    # recycling keeps N: tests compare it
         summary["particle_steps_per_s"] = {k: engine.natoms * stage_steps[k] / v
                                            for k, v in wall.items() if v > 0}
         if in_run is not None:

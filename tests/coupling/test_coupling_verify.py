@@ -13,6 +13,7 @@ import pytest
 
 @pytest.mark.engine
 @pytest.mark.slow
+@pytest.mark.timeout(1300)          # settles its beds from a clean cache: ≈ 10–15 min on 2 cores
 def test_verify_quick_passes_every_check(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "validation.cli", "verify", "--quick", "--json",
                            "--out", str(tmp_path / "verify"), "--cache-dir", str(tmp_path / "cache")],
@@ -25,3 +26,44 @@ def test_verify_quick_passes_every_check(tmp_path):
     assert not failed, failed
     # drained regime for the static checks, trapped for the air-controlled ones (SPEC §7)
     assert checks["1"]["regime_number"] < 1.0 and checks["4"]["regime_number"] > 10.0
+    # every check applies the tolerance its docstring states (coupling/verify.py)
+    assert {k: c["tolerance"] for k, c in checks.items()} == {
+        "1": 0.05, "2": 0.01, "3": 1e-9, "4": 0.2, "5a": 0.2, "5b": 0.2}
+    assert checks["3"]["detail"]["refreshes"] >= 10
+    assert "applied" in checks["3"]["name"]
+
+
+def test_verify_pins_every_tolerance():
+    """The tolerances the checks apply, each stated in coupling/verify.py's docstring."""
+    from coupling import verify
+    assert (verify.DIFFUSION_TOLERANCE, verify.PERMEATION_TOLERANCE, verify.MOMENTUM_TOLERANCE,
+            verify.ISENTROPIC_TOLERANCE, verify.FRONT_TOLERANCE) == (0.05, 0.01, 1e-9, 0.2, 0.2)
+
+
+@pytest.mark.engine
+def test_check_3_measures_the_force_liggghts_applied(tmp_path):
+    """Check 3's measurement on a 2 mm section: Σ f_z with the air minus without it, from
+    LIGGGHTS' force array, equals π R² (p_bottom − p_top) to round-off (measured 8e-16), and
+    is not zero (the engine did add it)."""
+    import numpy as np
+
+    from coupling.verify import MOMENTUM_TOLERANCE, _verify_child
+    from dem.config import config_from_mapping
+    from dem.worker import call_in_worker
+
+    section = {"material": {"youngs_modulus_pa": 1e6, "wall_youngs_modulus_pa": 1e6},
+               "geometry": {"section_length_m": 2e-3, "headroom_m": 2e-3},
+               "protocol": {"static_s": 1e-4, "flow_s": 0.0, "settle_min_s": 0.01},
+               "output": {"snapshot_interval_s": 0.0}}
+    dt = config_from_mapping(section, load_extensions=False).timestep_s
+    air = {"thermodynamics": "isothermal", "top_pressure_pa": 1e5 + 50.0,
+           "sample_interval_s": 10 * dt}
+    s = call_in_worker(_verify_child, section, str(tmp_path / "run"), air,
+                       {"measure_applied_force": True}, cache_dir=str(tmp_path / "cache"))
+    tr = s["air"]["trace"]
+    applied = np.array(tr["applied_force_up_n"])
+    expected = np.array(tr["expected_force_up_n"])[-len(applied):]
+    assert len(applied) >= 10
+    # 50 Pa over π (1.5 mm)² = 3.53e-4 N, downward (the top is pressurised)
+    assert applied[-1] == pytest.approx(-3.53e-4, rel=0.01)
+    assert np.max(np.abs(applied - expected)) <= MOMENTUM_TOLERANCE * np.max(np.abs(expected))

@@ -54,7 +54,9 @@ def wide(tmp_path_factory, cache):
 def test_packing_fraction(wide):
     _, _, s = wide
     phi = s["settled"]["packing_fraction"]
-    assert 0.55 <= phi <= 0.64, phi
+    # measured over 5 seeds (12345, 1–4): φ = 0.5738–0.5775, mean 0.5760, sd 0.0014; a poured
+    # μ = 0.4 bed sits between random loose (0.55) and random close (0.64) packing. ±8 sd:
+    assert 0.565 <= phi <= 0.587, phi
     assert s["settled"]["n_beads"] > 0.9 * s["n_beads_requested"]
     assert s["settled_bulk_vrms_m_s"] < 2e-3                # the settle criterion (dem/run.py)
     assert s["settled_z_max_m"] < build_deck(wide[0]).settle_ceiling_m
@@ -66,12 +68,19 @@ def test_plugged_holds_open_flows_beverloo(wide):
     assert out["mass_out_while_plugged_kg"] == 0.0
     q = out["mean_q_m_s"]
     q_bev = beverloo_q_m_s(cfg.geometry.aperture_m)
-    assert 0.5 * q_bev < q < 2.0 * q_bev, (q, q_bev)
-    # recycling keeps N constant
-    assert s["settled"]["n_beads"] == s["settled"]["n_beads"]
+    # measured over 5 seeds: q / q_Beverloo(C = 0.58, k = 1.5) = 1.162–1.212, mean 1.181, sd
+    # 0.020 (the 25 ms window holds ≈ 1.3k outflowing beads: ≈ 3 % counting noise). The 18 %
+    # above Beverloo is within its constants' spread (C 0.55–0.65, k 1.4–1.6 give ±15 %) and
+    # is this model's; ±6 sd around the mean:
+    assert 1.06 * q_bev < q < 1.30 * q_bev, (q / q_bev, q, q_bev)
+    # recycling keeps N constant: the count at the end of the flow is the count before it
+    assert s["n_beads_end"] == s["settled"]["n_beads"] == s["n_beads_requested"]
     # base load of a short column (3 mm ≈ λ): most, but not all, of the weight
     ratio = s["settled"]["apparent_mass_ratio"]
-    assert 0.5 < ratio < 1.0, ratio
+    # measured over 5 seeds: 0.934–0.965, mean 0.956, sd 0.012 (Janssen with K_J ≈ 0.6, μ_w = 0.4,
+    # H ≈ 3 mm gives 0.77 when fully mobilised; a plugged, poured bed is not: the wall carries
+    # only a few %). Mean − 6 sd; above 1 only by the noise of the mesh load (≈ 2 %):
+    assert 0.88 < ratio < 1.02, ratio
 
 
 def test_run_directory_outputs(wide):
@@ -176,10 +185,14 @@ def test_janssen_screening_with_sliding_wall(tmp_path):
     loads = np.array([float(r["base_load_n"]) for r in csv.DictReader(open(tmp_path / "outlet_flow.csv"))])
     assert loads[1] > 0.9 * st["bed_weight_n"]              # before sliding: ≈ full weight
     ratio = st["apparent_mass_ratio"]                        # end of the sliding stage
-    assert 0.1 < ratio < 0.6, ratio                          # screened: Janssen
+    # measured over 5 seeds (12345, 1–4): ratio 0.313–0.386, mean 0.336, sd 0.029; K_J
+    # 0.511–0.656, mean 0.608, sd 0.056 (one bed in five packs looser at the wall). Screened
+    # (Janssen at H = 5.6 R, λ ≈ 1.5 mm); the bounds are mean ± 3.5 sd, inside the granular
+    # K_J ≈ 0.4–0.8 of glass beads:
+    assert 0.23 < ratio < 0.44, ratio
     lam = janssen_length_from_ratio(ratio, st["column_length_m"])
     K = cfg.geometry.tube_radius_m / (2 * cfg.material.friction_wall * lam)
-    assert 0.3 < K < 1.2, K                                  # granular K_J ≈ 0.4–0.8
+    assert 0.41 < K < 0.80, K
     print(f"apparent mass ratio {ratio:.3f}, lambda = {lam * 1e3:.2f} mm, K_J = {K:.2f}")
 
 
