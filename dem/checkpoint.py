@@ -270,6 +270,20 @@ def wants_checkpoint_path(args) -> bool:
                 or getattr(args, "np", 1) != 1)
 
 
+def check_np_fits(np_: int, oversubscribe: bool = False) -> None:
+    """Refuse more MPI ranks than this machine has cores unless ``--oversubscribe``: ranks
+    beyond the cores share them and every step waits for the slowest (LIGGGHTS-NOTES: 2 ranks
+    gave 1.9× on 2 cores; 4096 on 2 would crawl)."""
+    import os
+
+    from continuum.validate import ParameterError
+
+    cores = os.cpu_count() or 1
+    if np_ > cores and not oversubscribe:
+        raise ParameterError("--np", np_, f"at most the {cores} cores of this machine (or pass "
+                             "--oversubscribe)", "is more ranks than cores")
+
+
 def run_for_cli(cfg, args, progress=None) -> dict:
     """``granpipe dem run`` with ``--resume`` / ``--checkpoint-every-s`` / ``--np``."""
     import sys
@@ -278,6 +292,7 @@ def run_for_cli(cfg, args, progress=None) -> dict:
 
     if args.np < 1:
         raise ParameterError("--np", args.np, "an integer >= 1")
+    check_np_fits(args.np, getattr(args, "oversubscribe", False))
     if args.checkpoint_every_s is not None and not args.checkpoint_every_s > 0:
         raise ParameterError("--checkpoint-every-s", args.checkpoint_every_s, "a positive number of seconds")
     every = args.checkpoint_every_s or DEFAULT_INTERVAL_S

@@ -28,11 +28,13 @@ def _progress_printer(stream=sys.stderr):
 def _cmd_deck(args) -> int:
     from pathlib import Path
 
+    from continuum.validate import require_output_dir
     from dem.config import load_config
     from dem.deck import build_deck
 
-    cfg = load_config(args.config, load_extensions=False)
-    out = Path(args.out)
+    # every table validated, [air] included: `dem run` would refuse what `dem deck` wrote
+    cfg = load_config(args.config)
+    out = require_output_dir("--out", args.out)
     deck = build_deck(cfg, mesh_dir=".")
     path = deck.write(out)
     print(f"wrote {path} ({deck.n_beads} beads, dt = {deck.dt_s:.4g} s); run it with: "
@@ -43,10 +45,22 @@ def _cmd_deck(args) -> int:
 def _cmd_run(args) -> int:
     import json
 
+    from continuum.validate import ParameterError, require_output_dir
     from dem.config import load_config
     from dem.worker import EngineError, run_section
 
     cfg = load_config(args.config)
+    # every argument checked before the long run starts
+    if args.np < 1:
+        raise ParameterError("--np", args.np, "an integer >= 1")
+    if args.checkpoint_every_s is not None and not args.checkpoint_every_s > 0:
+        raise ParameterError("--checkpoint-every-s", args.checkpoint_every_s,
+                             "a positive number of seconds")
+    from dem.checkpoint import check_np_fits
+    check_np_fits(args.np, args.oversubscribe)
+    require_output_dir("--out", args.out)
+    if args.cache_dir is not None:
+        require_output_dir("--cache-dir", args.cache_dir)
     try:
         from dem.checkpoint import run_for_cli, wants_checkpoint_path
         if wants_checkpoint_path(args):     # --resume / --checkpoint-every-s / --np (dem/checkpoint.py)
@@ -62,7 +76,9 @@ def _cmd_run(args) -> int:
     out = summary.get("outlet", {})
     st = summary.get("settled", {})
     if args.json:
-        print(json.dumps(summary, default=str))
+        from continuum.files import jsonable
+        # exactly one JSON object on stdout (NaN → null; the engine's output goes to stderr)
+        print(json.dumps(jsonable(summary), default=str, allow_nan=False))
     else:
         print(f"{st.get('n_beads')} beads, packing fraction {st.get('packing_fraction', float('nan')):.3f}, "
               f"q = {out.get('mean_q_m_s', float('nan')) * 1e3:.2f} mm/s "
@@ -103,5 +119,8 @@ def register(subparsers) -> None:
                      help="continue DIR's killed run from its last checkpoint (bit-identical in serial "
                           "runs); without a checkpoint, start from the beginning")
     run.add_argument("--np", type=int, default=1, metavar="N",
-                     help="run on N MPI ranks under mpirun (domain decomposition along z)")
+                     help="run on N MPI ranks under mpirun (domain decomposition along z; at "
+                          "most the number of cores)")
+    run.add_argument("--oversubscribe", action="store_true",
+                     help="allow --np above the number of cores")
     run.set_defaults(handler=_cmd_run)

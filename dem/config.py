@@ -67,7 +67,7 @@ from continuum.validate import (ParameterError, load_toml, require_choice, requi
 
 __all__ = ["Material", "Geometry", "TimeStepping", "Protocol", "Output", "SectionConfig",
            "load_config", "config_from_mapping", "rayleigh_time_s", "EXTENSION_TABLES",
-           "to_toml"]
+           "to_toml", "check_extensions_fit"]
 
 # Tables that other packages parse: table name → (params parser, hook class), dotted paths.
 EXTENSION_TABLES = {
@@ -105,7 +105,8 @@ def _check_keys(table: str, mapping: Mapping, cls) -> None:
     for key in mapping:
         if key not in known:
             raise ParameterError(f"{table}.{key}", mapping[key],
-                                 f"a known key of [{table}]: {', '.join(sorted(known))}")
+                                 f"a known key of [{table}]: {', '.join(sorted(known))}",
+                                 "is not a known key")
 
 
 def _from_table(table: str, mapping: Mapping | None, cls):
@@ -408,18 +409,81 @@ def config_from_mapping(data: Mapping[str, Any], load_extensions: bool = True) -
     for key, value in data.items():
         if key in tables:
             if not isinstance(value, Mapping):
-                raise ParameterError(key, value, "a table")
+                raise ParameterError(key, value, "a table", "is not a table")
             kwargs[key] = _from_table(key, value, tables[key])
         elif key in EXTENSION_TABLES:
+            if not isinstance(value, Mapping):
+                raise ParameterError(key, value, "a table", "is not a table")
             if load_extensions:
                 parser = load_object(EXTENSION_TABLES[key][0])
-                extensions.append((key, parser.from_mapping(dict(value))))
+                try:
+                    extensions.append((key, parser.from_mapping(dict(value))))
+                except ParameterError as err:
+                    raise _extension_error(key, err) from None
             else:
                 extensions.append((key, dict(value)))
         else:
             raise ParameterError(key, "<table>", "one of the tables: " +
-                                 ", ".join(list(tables) + list(EXTENSION_TABLES)))
-    return SectionConfig(**kwargs, extensions=tuple(extensions))
+                                 ", ".join(list(tables) + list(EXTENSION_TABLES)),
+                                 "is not a known table")
+    cfg = SectionConfig(**kwargs, extensions=tuple(extensions))
+    if load_extensions:
+        check_extensions_fit(cfg)
+    return cfg
+
+
+def _extension_error(table: str, err: ParameterError) -> ParameterError:
+    """An extension parser's error under the key the user wrote (``air.bin_width_m``), and an
+    unknown key called unknown, not out of range."""
+    name = err.name if err.name.startswith(f"{table}.") or err.name == table else f"{table}.{err.name}"
+    problem = err.problem
+    if problem == "is out of range" and str(err.allowed).startswith("a known key"):
+        problem = "is not a known key"
+    return ParameterError(name, err.value, err.allowed, problem)
+
+
+def check_extensions_fit(cfg: "SectionConfig") -> None:
+    """Cross-checks of an extension table against the section, before any run starts.
+
+    dem does not know the extensions' classes (they are passed in by name); it reads the
+    attributes it needs from the parsed object, where present. For ``[air]``:
+
+    - ``bin_width_m`` at most the air column (the section above the cone): the column must
+      hold at least one bin;
+    - ``sample_interval_s`` at most the run's static + flow + blocked time when that is > 0:
+      a longer interval records nothing after the start;
+    - every ``probe_depths_m`` / ``slice_depths_m`` inside the column, [0, L].
+
+    The air column runs from the section top down to the cone top (coupling/hook.py), its
+    length L from dem's layout.
+    """
+    air = cfg.extension("air")
+    if air is None or isinstance(air, Mapping):
+        return
+    from dem.deck import section_layout
+
+    layout = section_layout(cfg)
+    length = float(layout.z_section_top_m - layout.z_cone_top_m)
+    width = getattr(air, "bin_width_m", None)
+    if isinstance(width, (int, float)) and width > length:
+        raise ParameterError("air.bin_width_m", width,
+                             f"<= the air column, {length:g} m (section top to cone top)",
+                             "is wider than the air column")
+    p = cfg.protocol
+    run_s = p.static_s + p.flow_s + p.blocked_s
+    interval = getattr(air, "sample_interval_s", None)
+    if isinstance(interval, (int, float)) and run_s > 0 and interval > run_s:
+        raise ParameterError("air.sample_interval_s", interval,
+                             f"<= the run after settling, static_s + flow_s + blocked_s = {run_s:g} s",
+                             "is longer than the run")
+    for key in ("probe_depths_m", "slice_depths_m"):
+        depths = getattr(air, key, None) or ()
+        for d in depths:
+            if not 0.0 <= d <= length:
+                raise ParameterError(f"air.{key}", list(depths),
+                                     f"depths in [0, {length:.6g}] m (below the section top, above "
+                                     "the cone top)",
+                                     f"has {d:g} m outside the air column")
 
 
 def load_config(path, load_extensions: bool = True) -> SectionConfig:

@@ -52,6 +52,23 @@ def mpirun_command(np_: int, run_dir, mpirun: str | None = None) -> list[str]:
     return cmd + [sys.executable, "-m", "dem.mpirun", str(run_dir)]
 
 
+# exec'd in front of mpirun: the kernel sends mpirun SIGTERM when the process that launched it
+# dies, even by SIGKILL (PR_SET_PDEATHSIG survives execve), and mpirun then ends its ranks; so
+# a killed `granpipe dem run --np N` or batch worker leaves no orphan mpirun and no ranks
+_DIE_WITH_PARENT = (
+    "import ctypes, os, signal, sys\n"
+    "ppid = int(sys.argv[1])\n"
+    "ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM, 0, 0, 0)\n"
+    "if os.getppid() != ppid:\n"
+    "    sys.exit(1)\n"
+    "os.execvp(sys.argv[2], sys.argv[2:])\n")
+
+
+def die_with_parent(cmd: list[str]) -> list[str]:
+    """``cmd`` prefixed so that it is sent SIGTERM when this process dies (Linux)."""
+    return [sys.executable, "-c", _DIE_WITH_PARENT, str(os.getpid())] + list(cmd)
+
+
 def run_section_mpi(cfg, run_dir, *, np: int, cache_dir=None, use_cache: bool = True,
                     extra_commands=(), hook_paths=(), timeout_s=None, resume: bool = False,
                     checkpoint_every_s: float | None = None) -> dict:
@@ -76,7 +93,7 @@ def run_section_mpi(cfg, run_dir, *, np: int, cache_dir=None, use_cache: bool = 
     from dem.output import atomic_write_json
     from dem.worker import EngineError, _log_tails, log_error_line
 
-    require_range("np", np, 1, 4096)
+    require_range("--np", np, 1, 4096)
     if "air" in cfg.to_mapping():
         # the coupling's compiled kernels: built here once, not raced by every rank
         from coupling.native import ensure_built
@@ -96,8 +113,8 @@ def run_section_mpi(cfg, run_dir, *, np: int, cache_dir=None, use_cache: bool = 
     t_launch = time.time()
     log_files = (run_dir / "log.liggghts", run_dir / "screen.txt", run_dir / MPIRUN_OUT)
     with open(run_dir / MPIRUN_OUT, "wb") as out:
-        proc = subprocess.Popen(mpirun_command(np, run_dir), stdout=out, stderr=subprocess.STDOUT,
-                                start_new_session=True)
+        proc = subprocess.Popen(die_with_parent(mpirun_command(np, run_dir)), stdout=out,
+                                stderr=subprocess.STDOUT, start_new_session=True)
         try:
             rc = proc.wait(timeout=timeout_s)
         except subprocess.TimeoutExpired:
@@ -106,8 +123,7 @@ def run_section_mpi(cfg, run_dir, *, np: int, cache_dir=None, use_cache: bool = 
             raise EngineError(f"mpirun (np={np}) timed out after {timeout_s} s",
                               log_error_line(*log_files), _log_tails(log_files), None) from None
         except BaseException:
-            os.killpg(proc.pid, signal.SIGKILL)     # never leave ranks behind
-            proc.wait()
+            _stop_group(proc)                       # never leave ranks behind
             raise
     if rc != 0:
         raise EngineError(f"mpirun (np={np}) exited with status {rc}", log_error_line(*log_files),
@@ -116,6 +132,27 @@ def run_section_mpi(cfg, run_dir, *, np: int, cache_dir=None, use_cache: bool = 
         raise EngineError(f"mpirun (np={np}) finished without writing {summary_path}",
                           log_error_line(*log_files), _log_tails(log_files), rc)
     return json.loads(summary_path.read_text())
+
+
+def _stop_group(proc, grace_s: float = 5.0) -> None:
+    """SIGTERM mpirun's process group (mpirun forwards it to the ranks), SIGKILL after
+    ``grace_s``; reap mpirun."""
+    for sig, wait_s in ((signal.SIGTERM, grace_s), (signal.SIGKILL, None)):
+        try:
+            os.killpg(proc.pid, sig)
+        except ProcessLookupError:
+            break
+        try:
+            proc.wait(timeout=wait_s)
+            # the ranks share mpirun's group: make sure none outlived it
+            try:
+                os.killpg(proc.pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+            break
+        except subprocess.TimeoutExpired:
+            continue
+    proc.wait()
 
 
 def _rank_main(run_dir: str) -> int:

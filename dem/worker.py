@@ -170,7 +170,11 @@ def call_in_worker(target, *args, log_files=(), progress=None, timeout_s=None, *
     in_r, in_w = os.pipe()
     out_r, out_w = os.pipe()
     code = f"from dem.worker import _child_entry; _child_entry({in_r}, {out_w})"
-    proc = subprocess.Popen([sys.executable, "-c", code], pass_fds=(in_r, out_w))
+    # the child's stdout (LIGGGHTS prints its banner, e.g. "version 3 8", and screen output
+    # there) goes to our stderr: the parent's stdout carries only what the CLI prints (one
+    # JSON object with --json)
+    proc = subprocess.Popen([sys.executable, "-c", code], pass_fds=(in_r, out_w),
+                            stdout=_stderr_fd())
     os.close(in_r)
     os.close(out_w)
     to_child = Connection(in_w, readable=False)
@@ -202,18 +206,25 @@ def call_in_worker(target, *args, log_files=(), progress=None, timeout_s=None, *
                 break
             if proc.poll() is not None and not from_child.poll(0):
                 break
+    except BaseException:
+        # interrupted (SIGTERM/SIGINT → KeyboardInterrupt in the CLI) or failing here: the
+        # child must not outlive the call
+        _stop_child(proc)
+        from_child.close()
+        raise
+    try:
+        proc.wait(timeout=60)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
     finally:
-        try:
-            proc.wait(timeout=60)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
         from_child.close()
     if outcome == "result":
         return result
     if outcome == "exception":
         err, tb = result
-        if isinstance(err, (ParameterError, KeyboardInterrupt)):
+        if isinstance(err, (ParameterError, KeyboardInterrupt, OSError)):
+            # bad input, an interrupt, or the machine (disk full, run directory gone): as is
             raise err
         raise EngineError(f"worker raised {type(err).__name__}: {err}\n{tb}", log_error_line(*log_files),
                           _log_tails(log_files), None) from err
@@ -221,6 +232,29 @@ def call_in_worker(target, *args, log_files=(), progress=None, timeout_s=None, *
     how = f"killed by signal {-status}" if status is not None and status < 0 else f"exit status {status}"
     raise EngineError(f"LIGGGHTS worker died ({how})", log_error_line(*log_files),
                       _log_tails(log_files), status)
+
+
+def _stderr_fd():
+    """File descriptor 2 if this process has one open, else None (inherit stdout)."""
+    import os
+    try:
+        os.fstat(2)
+        return 2
+    except OSError:
+        return None
+
+
+def _stop_child(proc, grace_s: float = 5.0) -> None:
+    """SIGTERM the child, SIGKILL it after ``grace_s``, and reap it."""
+    import subprocess
+    if proc.poll() is not None:
+        return
+    proc.terminate()
+    try:
+        proc.wait(timeout=grace_s)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
 
 
 def _log_tails(files, n_lines: int = 25) -> str:

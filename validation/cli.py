@@ -35,15 +35,62 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+class Interrupted(KeyboardInterrupt):
+    """SIGTERM (or SIGINT) reached the ``granpipe`` process: unwinds like Ctrl-C, so every
+    ``finally`` runs (workers and mpirun are stopped, temp files removed)."""
+
+    def __init__(self, signum: int):
+        super().__init__(signum)
+        self.signum = signum
+
+
+def _raise_interrupted(signum, frame):
+    raise Interrupted(signum)
+
+
+def install_signal_handlers() -> None:
+    """SIGTERM and SIGINT raise :class:`Interrupted` in the main thread (the default SIGTERM
+    action would end the process at once, leaving mpirun's session behind)."""
+    import signal
+    import threading
+
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            signal.signal(sig, _raise_interrupted)
+
+
+def _one_line(text: str) -> str:
+    return " ".join(str(text).split())
+
+
 def main(argv: list[str] | None = None) -> int:
+    import signal
+
     parser = build_parser()
     args = parser.parse_args(argv)
+    install_signal_handlers()
     try:
         status = args.handler(args)
     except ParameterError as err:
         # Bad input is the user's to fix: one clear line, no traceback.
-        print(f"granpipe: error: {err}", file=sys.stderr)
+        print(f"granpipe: error: {_one_line(err)}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt as err:
+        signum = getattr(err, "signum", signal.SIGINT)
+        print(f"\ngranpipe: interrupted by {signal.Signals(signum).name}; nothing is left running"
+              " (rerun the same command to resume where supported)", file=sys.stderr)
+        return 128 + int(signum)
+    except OSError as err:
+        # the machine's fault, not the input's: a full disk, a directory gone mid-run
+        where = f": {err.filename}" if getattr(err, "filename", None) else ""
+        print(f"granpipe: error: {err.strerror or _one_line(err)}{where}", file=sys.stderr)
+        return 1
+    except ValueError as err:
+        from validation.fields import FieldsError   # numpy-heavy: only on this path
+        if isinstance(err, FieldsError):
+            print(f"granpipe: error: {_one_line(err)}", file=sys.stderr)
+            return 2
+        raise
     return int(status or 0)
 
 

@@ -45,7 +45,7 @@ def test_load_toml_names_the_argument(tmp_path):
     good = tmp_path / "a.toml"
     good.write_text("[geometry]\naperture_m = 1.5e-3\n")
     assert load_toml(good, "CONFIG", "TOML file") == {"geometry": {"aperture_m": 1.5e-3}}
-    with pytest.raises(ParameterError, match="'CONFIG'.*an existing TOML file"):
+    with pytest.raises(ParameterError, match="'CONFIG'.*does not exist.*an existing, readable TOML file"):
         load_toml(tmp_path / "missing.toml", "CONFIG", "TOML file")
     bad = tmp_path / "bad.toml"
     bad.write_text("[geometry\n")
