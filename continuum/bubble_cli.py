@@ -105,6 +105,9 @@ def _float_list(text: str) -> tuple:
         raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}")
 
 
+MAX_AXIS_VALUES = 100_000      # values of one swept axis (lo:hi:count), checked while parsing
+
+
 def _axis_values(text: str) -> tuple:
     """'lo:hi:n' (n evenly spaced values, ends included) or a comma list."""
     if ":" in text:
@@ -117,6 +120,8 @@ def _axis_values(text: str) -> tuple:
             raise argparse.ArgumentTypeError(f"expected lo:hi:count, got {text!r}")
         if count < 1:
             raise argparse.ArgumentTypeError(f"count must be >= 1, got {count}")
+        if count > MAX_AXIS_VALUES:
+            raise argparse.ArgumentTypeError(f"count must be <= {MAX_AXIS_VALUES}, got {count}")
         if count == 1:
             return (lo,)
         return tuple(lo + (hi - lo) * k / (count - 1) for k in range(count))
@@ -188,6 +193,7 @@ def _add_param_options(parser, skip=()):
 
 def _params_from_args(args, **overrides):
     from continuum.params import BubbleParams
+    from continuum.validate import ParameterError
 
     values = {}
     for name, _kind, _default, _text in PARAM_OPTIONS:
@@ -195,7 +201,91 @@ def _params_from_args(args, **overrides):
         if val is not None:
             values[name] = val
     values.update(overrides)
-    return BubbleParams(**values)
+    try:
+        return BubbleParams(**values)
+    except ParameterError as err:       # named as the user typed it: --mesh-m, not mesh_m
+        raise err.renamed({name: _option(name) for name, *_ in PARAM_OPTIONS}) from None
+
+
+# Cost of a bubble run, estimated before it starts. The explicit step is diffusion-limited,
+# dt ≈ safety dξ² / (2 D), so a run takes ≈ duration 2 D / (safety dξ²) steps over
+# domain/dξ cells (within 5 % of the steps taken at the defaults, K × 10 and dξ / 2). The
+# kernel does ≈ 1.4e8 cell-steps/s on one core here; past MAX_CELL_STEPS (≈ 12 min) a run
+# or sweep is refused unless --allow-large.
+CELL_STEPS_PER_S = 1.4e8
+MAX_CELL_STEPS = 1e11
+MAX_SWEEP_RUNS = 100_000
+
+
+def estimated_steps(duration_s, diffusivity_m2_s, mesh_m, safety) -> float:
+    """Time steps of a bubble run, ≈ duration · 2 D / (safety · dξ²) (comment above)."""
+    return duration_s * 2.0 * diffusivity_m2_s / (safety * mesh_m ** 2)
+
+
+def _check_run_cost(params, allow_large: bool) -> None:
+    from continuum.validate import ParameterError
+
+    steps = estimated_steps(params.duration_s, params.diffusivity_m2_s, params.mesh_m,
+                            params.safety_factor)
+    cost = steps * params.n_cells
+    if cost > MAX_CELL_STEPS and not allow_large:
+        raise ParameterError(
+            "--mesh-m", params.mesh_m,
+            f"a run within {MAX_CELL_STEPS:.0e} cell-steps (≈ {MAX_CELL_STEPS / CELL_STEPS_PER_S / 60:.0f} "
+            f"min; this one: {params.n_cells} cells × ≈ {steps:.3g} steps = {cost:.3g}, "
+            f"≈ {_duration(cost / CELL_STEPS_PER_S)}); pass --allow-large to run it anyway",
+            "makes the run too large")
+    if steps > params.max_steps:
+        raise ParameterError(
+            "--max-steps", params.max_steps,
+            f">= the ≈ {steps:.3g} time steps this run needs (D = {params.diffusivity_m2_s:.3g} "
+            f"m²/s at --K {params.permeability_m2:g}, --mesh-m {params.mesh_m:g}, --duration-s "
+            f"{params.duration_s:g}); raise --max-steps, or coarsen --mesh-m / lower --K",
+            "is fewer steps than the run needs")
+
+
+def _duration(seconds: float) -> str:
+    if seconds < 120:
+        return f"{seconds:.0f} s"
+    if seconds < 7200:
+        return f"{seconds / 60:.0f} min"
+    if seconds < 2 * 86400:
+        return f"{seconds / 3600:.0f} h"
+    return f"{seconds / 86400:.3g} days"
+
+
+def _check_sweep_cost(base, J, K, c_max, allow_large: bool) -> None:
+    """Refuse a sweep past MAX_SWEEP_RUNS runs or MAX_CELL_STEPS in total (unless
+    --allow-large), before any run or any per-run object is made."""
+    import os
+
+    from continuum import relations
+    from continuum.validate import ParameterError
+
+    js = J if J is not None else (base.J,)
+    ks = K if K is not None else (base.permeability_m2,)
+    cs = c_max if c_max is not None else (base.c_max,)
+    n_runs = len(js) * len(ks) * len(cs)
+    if n_runs > MAX_SWEEP_RUNS and not allow_large:
+        raise ParameterError("--J × --K × --c-max", n_runs,
+                             f"at most {MAX_SWEEP_RUNS} runs (pass --allow-large to run more)",
+                             "is too many runs")
+    cells = base.n_cells
+    cost = 0.0
+    for k in ks:
+        if not (isinstance(k, float) and k > 0):
+            continue              # refused by BubbleParams with its own message
+        for c in cs:
+            d = float(relations.pressure_diffusivity(k, c, base.p0_pa, base.gamma,
+                                                     base.air_viscosity_pa_s))
+            steps = estimated_steps(base.duration_s, d, base.mesh_m, base.safety_factor)
+            cost += len(js) * cells * min(steps, base.max_steps)
+    cores = os.cpu_count() or 1
+    if cost > MAX_CELL_STEPS * cores and not allow_large:
+        raise ParameterError("--J × --K × --c-max", n_runs,
+                             f"a sweep within {MAX_CELL_STEPS:.0e} cell-steps per core (this one: "
+                             f"{cost:.3g} over {cores} cores, ≈ {_duration(cost / cores / CELL_STEPS_PER_S)}); "
+                             "pass --allow-large to run it anyway", "runs make the sweep too large")
 
 
 def _clean(obj):
@@ -216,8 +306,15 @@ def _progress(msg: str) -> None:
 
 
 def _handle_run(args) -> int:
+    from continuum.validate import ParameterError, require_output_dir
+
     params = _params_from_args(args)          # ParameterError before anything runs
+    _check_run_cost(params, args.allow_large)
+    if args.out:
+        require_output_dir("--out", args.out)
     from pathlib import Path
+
+    from continuum.bubble import SimulationError
 
     from continuum.bubble import run_bubble
     from validation.continuum_figures import (plot_front, plot_isentrope, plot_profiles,
@@ -226,7 +323,14 @@ def _handle_run(args) -> int:
     _progress(f"bubble run J={params.J:g}, K={params.permeability_m2:.3g} m², "
               f"c_max={params.c_max:g}, {params.duration_s * 1e3:g} ms "
               f"(first use compiles the kernels, ~10 s)")
-    result = run_bubble(params)
+    try:
+        result = run_bubble(params)
+    except SimulationError as err:
+        # the model cannot integrate these parameters (blow-up, degenerate front): the
+        # parameters are the user's to change, so one line and exit 2
+        raise ParameterError("--J/--K", f"{params.J:g}/{params.permeability_m2:g}",
+                             "parameters the bubble model can integrate",
+                             f"fail in the model ({' '.join(str(err).split())})") from None
     out = _clean(result.to_dict())
     if args.out:
         out_dir = Path(args.out)
@@ -256,7 +360,13 @@ def _handle_run(args) -> int:
 
 
 def _handle_sweep(args) -> int:
+    from continuum.validate import require_output_dir
+
     base = _params_from_args(args, **({"c_max": args.c_max[0]} if args.c_max else {}))
+    if args.J is not None or args.K is not None:
+        _check_sweep_cost(base, args.J, args.K, args.c_max, args.allow_large)
+    if args.out:
+        require_output_dir("--out", args.out)
     from pathlib import Path
 
     from continuum.sweep import paper_sweep, run_sweep
@@ -309,6 +419,9 @@ def register(group) -> None:
     run.add_argument("--out", metavar="DIR", help="write bubble_run.json and figures here")
     run.add_argument("--json", action="store_true",
                      help="print one JSON object with every parameter and output")
+    run.add_argument("--allow-large", action="store_true",
+                     help=f"run even if the estimated cost exceeds {MAX_CELL_STEPS:.0e} cell-steps "
+                          f"(≈ {MAX_CELL_STEPS / CELL_STEPS_PER_S / 60:.0f} min)")
     _add_param_options(run)
     run.set_defaults(handler=_handle_run)
 
@@ -327,5 +440,8 @@ def register(group) -> None:
     sweep.add_argument("--out", metavar="DIR", help="write bubble_sweep.json and figures here")
     sweep.add_argument("--json", action="store_true",
                        help="print one JSON object with every parameter and output")
+    sweep.add_argument("--allow-large", action="store_true",
+                       help=f"run even past {MAX_SWEEP_RUNS} runs or {MAX_CELL_STEPS:.0e} "
+                            "cell-steps per core")
     _add_param_options(sweep, skip=_SWEPT)
     sweep.set_defaults(handler=_handle_sweep)

@@ -312,7 +312,10 @@ class TubeParams:
         require_range("gamma", self.gamma, 1.0, 2.0)
         require_positive("p0_pa", self.p0_pa)
         require_positive("air_viscosity_pa_s", self.air_viscosity_pa_s)
-        require_range("outlet_aperture_m", self.outlet_aperture_m, 0.0, 2.0 * self.tube_radius_m)
+        # at least one grain diameter: a smaller aperture passes no grain, and its length
+        # ℓ_o = δ divides the outlet's pressure term (δ = 0 divided by zero)
+        require_range("outlet_aperture_m", self.outlet_aperture_m, self.grain_diameter_m,
+                      2.0 * self.tube_radius_m)
         if self.outlet_flux_max_m_s is not None:
             require_range("outlet_flux_max_m_s", self.outlet_flux_max_m_s, 0.0, 10.0)
         require_range("beverloo_coefficient", self.beverloo_coefficient, 0.0, 5.0)

@@ -121,7 +121,28 @@ def _jsonable(obj):
     return jsonable(obj)
 
 
+# TubeParams field → the option that sets it (errors name what the user typed)
+TUBE_FLAGS = {"tube_length_m": "--length", "cell_size_m": "--dz", "mobility_prefactor": "--J",
+              "c_max": "--c-max", "permeability_m2": "--K", "permeability_scale": "--K-scale",
+              "outlet_aperture_m": "--aperture", "outlet_flux_max_m_s": "--outlet-flux",
+              "hopper_flux_max_m_s": "--hopper-flux", "outlet_law": "--outlet-law",
+              "outlet_pressure_length_m": "--outlet-length",
+              "outlet_area_fraction": "--orifice-area",
+              "outlet_restart_g_ratio": "--restart-g-ratio",
+              "mobility_length_m": "--mobility-length",
+              "forcing_amplitude_m_s": "--forcing-amplitude",
+              "forcing_period_s": "--forcing-period"}
+
+
 def _params_from_args(args):
+    from continuum.validate import ParameterError
+    try:
+        return _make_params(args)
+    except ParameterError as err:
+        raise err.renamed(TUBE_FLAGS) from None
+
+
+def _make_params(args):
     from continuum.tube import TubeParams
     return TubeParams(tube_length_m=args.length, cell_size_m=args.dz,
                       mobility_prefactor=args.J, c_max=args.c_max, permeability_m2=args.K,
@@ -136,14 +157,17 @@ def _params_from_args(args):
 
 
 def _handle(args) -> int:
-    from continuum.validate import require_range
-    require_range("duration", args.duration, 0.0, 1e4, lo_open=True)
-    require_range("frame_interval", args.frame_interval, 1e-6, args.duration)
+    from continuum.validate import ParameterError, require_output_dir, require_range
+    require_range("--duration", args.duration, 0.0, 1e4, lo_open=True)
+    require_range("--frame-interval", args.frame_interval, 1e-6, args.duration)
     if args.transient is not None:
-        require_range("transient", args.transient, 0.0, args.duration, hi_open=True)
+        require_range("--transient", args.transient, 0.0, args.duration, hi_open=True)
+    if args.compare and args.scan:
+        raise ParameterError("--scan", True, "either --compare or --scan",
+                             "cannot be combined with --compare")
     params = _params_from_args(args)       # validates every option before any run
     if args.out:
-        os.makedirs(args.out, exist_ok=True)
+        require_output_dir("--out", args.out)   # before any work
     if args.compare:
         return _compare(args, params)
     if args.scan:

@@ -111,6 +111,27 @@ HASH_LENGTH = 12
 
 
 # ============================================================================ sweep file
+def check_run_options(index: int, opts: Mapping) -> None:
+    """The run options of run ``index`` (``run.np``, …), checked before anything uses them."""
+    np_ = opts.get("np", 1)
+    if not isinstance(np_, int) or isinstance(np_, bool):
+        raise ParameterError(f"runs[{index}].run.np", np_, "an integer in [1, 1024]",
+                             "is not an integer")
+    if not 1 <= np_ <= 1024:
+        raise ParameterError(f"runs[{index}].run.np", np_, "an integer in [1, 1024]")
+    cmds = opts.get("extra_commands", ())
+    if not isinstance(cmds, (list, tuple)) or not all(isinstance(c, str) for c in cmds):
+        raise ParameterError(f"runs[{index}].run.extra_commands", cmds,
+                             "a list of LIGGGHTS command strings")
+    t = opts.get("timeout_s")
+    if t is not None and not (isinstance(t, (int, float)) and t > 0):
+        raise ParameterError(f"runs[{index}].run.timeout_s", t, "a positive number of seconds")
+    c = opts.get("checkpoint_interval_s", 0.01)
+    if not isinstance(c, (int, float)) or isinstance(c, bool) or c < 0:
+        raise ParameterError(f"runs[{index}].run.checkpoint_interval_s", c,
+                             "a number of simulated seconds >= 0 (0: no checkpoints)")
+
+
 @dataclasses.dataclass(frozen=True)
 class RunSpec:
     """One run of a sweep: its overrides, run options and resolved config."""
@@ -122,22 +143,11 @@ class RunSpec:
     config_hash: str
 
     def __post_init__(self):
-        opts = dict(self.options)
-        np_ = opts.get("np", 1)
-        if not isinstance(np_, int) or isinstance(np_, bool) or not 1 <= np_ <= 1024:
-            raise ParameterError(f"runs[{self.index}].run.np", np_, "an integer in [1, 1024]")
-        cmds = opts.get("extra_commands", ())
-        if not isinstance(cmds, (list, tuple)) or not all(isinstance(c, str) for c in cmds):
-            raise ParameterError(f"runs[{self.index}].run.extra_commands", cmds,
-                                 "a list of LIGGGHTS command strings")
-        t = opts.get("timeout_s")
-        if t is not None and not (isinstance(t, (int, float)) and t > 0):
-            raise ParameterError(f"runs[{self.index}].run.timeout_s", t, "a positive number of seconds")
-        c = opts.get("checkpoint_interval_s", 0.01)
-        if not isinstance(c, (int, float)) or isinstance(c, bool) or c < 0:
-            raise ParameterError(f"runs[{self.index}].run.checkpoint_interval_s", c,
-                                 "a number of simulated seconds >= 0 (0: no checkpoints)")
+        check_run_options(self.index, dict(self.options))
 
+    @property
+    def dirname(self) -> str:
+        return f"run-{self.config_hash}"
     @property
     def dirname(self) -> str:
         return f"run-{self.config_hash}"
@@ -238,14 +248,18 @@ def _resolve(base: Mapping, overrides, where: str):
     try:
         cfg = config_from_mapping(mapping)
     except ParameterError as err:
-        raise ParameterError(f"{where}: {err.name}", err.value, err.allowed) from None
+        raise ParameterError(f"{where}: {err.name}", err.value, err.allowed, err.problem) from None
     resolved = json.loads(json.dumps(cfg.to_mapping(), default=str))
     return resolved, options
 
 
+MAX_RUNS = 10_000      # runs of one sweep unless --allow-large (each is a DEM run of minutes)
+
+
 def sweep_from_mapping(data: Mapping[str, Any], base_dir: Path | None = None,
-                       source: str | None = None) -> Sweep:
-    """Build a :class:`Sweep` from a parsed sweep TOML (module docstring)."""
+                       source: str | None = None, max_runs: int | None = None) -> Sweep:
+    """Build a :class:`Sweep` from a parsed sweep TOML (module docstring); more than
+    ``max_runs`` runs is a ParameterError, raised before any run is resolved."""
     base_dir = Path(base_dir or ".")
     for key in data:
         if key not in ("batch", "base", "grid", "runs"):
@@ -273,6 +287,13 @@ def sweep_from_mapping(data: Mapping[str, Any], base_dir: Path | None = None,
     if not isinstance(listed, list) or not all(isinstance(r, Mapping) for r in listed):
         raise ParameterError("runs", listed, "an array of tables ([[runs]])")
 
+    n_runs = math.prod(len(v) for _, v in grid_items) if grid_items else 0
+    n_runs += len(listed)
+    if max_runs is not None and n_runs > max_runs:
+        # counted before a single run is resolved: a 1e6-run grid is refused at once
+        raise ParameterError("SWEEP", source or "<sweep>",
+                             f"at most {max_runs} runs ([grid] sizes multiply; pass --allow-large "
+                             "to run more)", f"has {n_runs} runs")
     combos = []
     if grid_items:
         keys = [k for k, _ in grid_items]
@@ -288,6 +309,7 @@ def sweep_from_mapping(data: Mapping[str, Any], base_dir: Path | None = None,
         config, options = _resolve(base, overrides, f"run {i} ({', '.join(f'{k}={v!r}' for k, v in overrides) or 'base'})")
         if "timeout_s" not in options and batch.get("timeout_s") is not None:
             options["timeout_s"] = batch["timeout_s"]
+        check_run_options(i, options)          # before the hash reads run.np
         spec = RunSpec(index=i, overrides=tuple((k, v) for k, v in overrides),
                        options=tuple(sorted(options.items())), config=config,
                        config_hash=canonical_hash(config, options))
@@ -311,11 +333,12 @@ def sweep_from_mapping(data: Mapping[str, Any], base_dir: Path | None = None,
                  analyse=analyse, timeout_s=batch.get("timeout_s"), source=source)
 
 
-def load_sweep(path) -> Sweep:
+def load_sweep(path, max_runs: int | None = None) -> Sweep:
     """Read and validate a sweep TOML file (every run's config is validated here)."""
     path = Path(path)
     data = load_toml(path, "SWEEP", "sweep TOML file")
-    return sweep_from_mapping(data, base_dir=path.parent, source=str(path.resolve()))
+    return sweep_from_mapping(data, base_dir=path.parent, source=str(path.resolve()),
+                              max_runs=max_runs)
 
 
 # ============================================================================ run-dir files
@@ -691,11 +714,82 @@ def run_batch(sweep: Sweep, out_dir, *, scheduler: str | None = None, workers: i
     t0 = time.perf_counter()
     t_start_epoch = time.time() - 1.0
     out_dir = Path(out_dir).resolve()
-    out_dir.mkdir(parents=True, exist_ok=True)
+    from continuum.validate import require_output_dir
+    own_client = False
+    if scheduler and client is None:
+        # reached before anything is written: a bad address leaves nothing behind
+        client, own_client = connect_scheduler(scheduler), True
+    try:
+        require_output_dir("--out", out_dir)
+        with BatchLock(out_dir):
+            return _run_batch_locked(sweep, out_dir, scheduler, workers, retry_failed, stream,
+                                     client, t0, t_start_epoch)
+    finally:
+        if own_client:
+            client.close()
+
+
+SCHEDULER_TIMEOUT_S = 10.0      # an unreachable scheduler is reported after this
+
+
+def connect_scheduler(address: str, timeout_s: float = SCHEDULER_TIMEOUT_S):
+    """A Client on the Dask scheduler at ``address``; ParameterError naming ``--scheduler``
+    if the address is malformed or nothing answers within ``timeout_s``."""
+    from distributed import Client
+
+    allowed = "the address of a running Dask scheduler, e.g. tcp://host:8786"
+    try:
+        return Client(address, timeout=f"{timeout_s}s")
+    except ValueError as err:
+        raise ParameterError("--scheduler", address, allowed,
+                             f"is not an address ({' '.join(str(err).split())})") from None
+    except (OSError, TimeoutError) as err:
+        raise ParameterError("--scheduler", address, allowed,
+                             f"cannot be reached within {timeout_s:g} s "
+                             f"({type(err).__name__})") from None
+
+
+class BatchLock:
+    """Exclusive, non-blocking ``flock`` on ``OUT/batch.lock`` for one ``granpipe batch``:
+    a second batch on the same directory is refused (ParameterError naming ``--out`` and the
+    holder's pid) instead of racing the first. The kernel releases it when the holder dies,
+    so a killed batch never leaves a stale lock."""
+
+    NAME = "batch.lock"
+
+    def __init__(self, out_dir: Path):
+        self.path = Path(out_dir) / self.NAME
+        self.fh = None
+
+    def __enter__(self):
+        import fcntl
+        self.fh = open(self.path, "a+")
+        try:
+            fcntl.flock(self.fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            self.fh.seek(0)
+            holder = self.fh.read().strip() or "another process"
+            self.fh.close()
+            raise ParameterError("--out", str(self.path.parent),
+                                 "a batch directory no other granpipe batch is running in",
+                                 f"is in use by granpipe batch {holder}") from None
+        self.fh.seek(0)
+        self.fh.truncate()
+        self.fh.write(f"pid {os.getpid()} on {socket.gethostname()}\n")
+        self.fh.flush()
+        return self
+
+    def __exit__(self, *exc):
+        import fcntl
+        fcntl.flock(self.fh.fileno(), fcntl.LOCK_UN)
+        self.fh.close()
+
+
+def _run_batch_locked(sweep, out_dir, scheduler, workers, retry_failed, stream, client, t0,
+                      t_start_epoch) -> BatchOutcome:
     cache_dir = Path(sweep.cache_dir) if sweep.cache_dir else Path("packings")
     if not cache_dir.is_absolute():
         cache_dir = out_dir / cache_dir
-    _write_json(out_dir / MANIFEST, dict(sweep.to_dict(), written=_now()))
 
     states = {r.dirname: run_state(out_dir / r.dirname, r.config_hash) for r in sweep.runs}
     skipped_done = [r for r in sweep.runs if states[r.dirname] == "done"]
@@ -714,6 +808,8 @@ def run_batch(sweep: Sweep, out_dir, *, scheduler: str | None = None, workers: i
         if widest.np > n_cores:
             raise ParameterError(f"runs[{widest.index}].run.np", widest.np,
                                  f"at most the {n_cores} cores of this LocalCluster")
+    # written once every check has passed (a refused batch leaves no batch.json)
+    _write_json(out_dir / MANIFEST, dict(sweep.to_dict(), written=_now()))
     if todo:
         own = client is None
         cluster = None

@@ -10,14 +10,30 @@ import sys
 
 
 def _batch(args) -> int:
-    from .batch import load_sweep, run_batch
+    from pathlib import Path
 
-    sweep = load_sweep(args.sweep)          # validates every run before anything starts
+    from continuum.validate import ParameterError
+    from .batch import MAX_RUNS, load_sweep, run_batch
+
+    if args.workers is not None and args.workers < 1:
+        raise ParameterError("--workers", args.workers, "an integer >= 1")
+    if Path(args.out).exists() and not Path(args.out).is_dir():
+        raise ParameterError("--out", args.out, "a batch directory (existing or new)",
+                             "is an existing file, not a directory")
+    # validates every run before anything starts
+    sweep = load_sweep(args.sweep, max_runs=None if args.allow_large else MAX_RUNS)
     print(f"granpipe batch: {len(sweep.runs)} run(s) of sweep {sweep.name!r} "
           f"(swept: {', '.join(sweep.swept_keys) or 'nothing'}) → {args.out}", file=sys.stderr)
     if args.dry_run:
         for r in sweep.runs:
             print(f"  {r.dirname}  np={r.np}  {r.label}", file=sys.stderr)
+        if args.json:
+            print(json.dumps({"dry_run": True, "out_dir": str(args.out), "name": sweep.name,
+                              "n_runs": len(sweep.runs), "swept_keys": list(sweep.swept_keys),
+                              "runs": [{"dirname": r.dirname, "np": r.np, "label": r.label,
+                                        "overrides": [list(kv) for kv in r.overrides],
+                                        "config_hash": r.config_hash} for r in sweep.runs]},
+                             default=str))
         return 0
     outcome = run_batch(sweep, args.out, scheduler=args.scheduler, workers=args.workers,
                         retry_failed=args.retry_failed)
@@ -56,5 +72,8 @@ def register(subparsers) -> None:
     p.add_argument("--retry-failed", action="store_true", help="recompute runs that failed before")
     p.add_argument("--dry-run", action="store_true", help="validate the sweep and list its runs")
     p.add_argument("--no-report", action="store_true", help="skip the HTML report")
-    p.add_argument("--json", action="store_true", help="print the outcome as one JSON object")
+    p.add_argument("--json", action="store_true",
+                   help="print the outcome (with --dry-run: the runs) as one JSON object")
+    p.add_argument("--allow-large", action="store_true",
+                   help="accept a sweep of more than 10000 runs")
     p.set_defaults(handler=_batch)

@@ -23,8 +23,16 @@ COMMAND_MODULES = (
 )
 
 
+class OneLineParser(argparse.ArgumentParser):
+    """argparse, but a usage error is one line (what was wrong, where to look), exit 2;
+    every subcommand's parser is of this class too (argparse makes them of the parent's)."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = OneLineParser(
         prog="granpipe",
         description="Intermittent granular flow in a vertical pipe: continuum model, "
                     "LIGGGHTS DEM with coupled air, and their cross-check.",

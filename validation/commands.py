@@ -20,7 +20,16 @@ def _fields_error(err) -> int:
 
 
 def _report(args) -> int:
+    from pathlib import Path
+
+    from continuum.validate import ParameterError, require_output_file
     from .batch import is_batch_dir
+    if not Path(args.run_dir).exists():
+        raise ParameterError("RUN_DIR", str(args.run_dir),
+                             "a run directory holding fields.npz (or a batch directory)",
+                             "does not exist")
+    if args.out is not None:
+        require_output_file("--out", args.out)     # before the analysis, not after it
     if is_batch_dir(args.run_dir):      # a `granpipe batch` directory: the comparison report
         from .batch_report import write_batch_report
         print(write_batch_report(args.run_dir, out=args.out))
@@ -45,6 +54,10 @@ def _closure(args) -> int:
     from continuum.validate import ParameterError
     from .closure import resample_uniform
     try:
+        settings = ClosureSettings(window_samples=args.window)   # before reading anything
+    except ParameterError as err:
+        raise err.renamed({"window_samples": "--window"}) from None
+    try:
         fields = resample_uniform(load_fields(args.run_dir))   # same grid as the report
     except FieldsError as err:
         return _fields_error(err)
@@ -53,7 +66,7 @@ def _closure(args) -> int:
     print("[validation] extracting the J closure", file=sys.stderr, flush=True)
     out = {"run_dir": str(args.run_dir), "fronts": fronts.as_dict()}
     try:
-        res = extract_closure(fields, ClosureSettings(window_samples=args.window), fronts=fronts)
+        res = extract_closure(fields, settings, fronts=fronts)
         out["closure"] = res.as_dict()
     except ParameterError as err:
         out["closure"] = None

@@ -285,11 +285,16 @@ def load_fields(run_dir) -> Fields:
     if not path.is_file():
         raise FieldsError(f"no fields file at {path} (a coupled run writes {FIELDS_FILENAME} in "
                           f"its run directory)")
+    import zipfile
+
     try:
         with np.load(path, allow_pickle=False) as data:
             stored = {key: data[key] for key in data.files}
-    except (OSError, ValueError) as err:
-        raise FieldsError(f"cannot read {path}: {err}") from None
+    except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile) as err:
+        # empty, truncated or corrupt (np.load: EOFError on an empty file, BadZipFile on a
+        # damaged archive, ValueError on a bad member)
+        raise FieldsError(f"cannot read {path}: not a complete fields file "
+                          f"({type(err).__name__}: {' '.join(str(err).split()) or 'empty'})") from None
     missing = [k for k in (*REQUIRED_ARRAYS, *REQUIRED_SCALARS) if k not in stored]
     if missing:
         raise FieldsError(f"{path} lacks required key(s) {', '.join(missing)}; present: "
@@ -299,7 +304,7 @@ def load_fields(run_dir) -> Fields:
     if summary_path.is_file():
         try:
             summary = json.loads(summary_path.read_text())
-        except json.JSONDecodeError as err:
+        except ValueError as err:         # not JSON, or not UTF-8
             raise FieldsError(f"{summary_path} is not valid JSON: {err}") from None
     probes_path = path.parent / "probes.csv"
     if probes_path.is_file():

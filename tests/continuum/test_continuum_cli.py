@@ -60,7 +60,7 @@ def test_bad_input_is_one_line_naming_the_parameter(capsys):
     status = main(["continuum", "run", "--c-max", "1.3"])
     assert status == 2
     err = capsys.readouterr().err
-    assert "'c_max' = 1.3" in err and "allowed" in err
+    assert "'--c-max' = 1.3" in err and "allowed" in err      # the flag, not the field
 
 
 def test_sweep_json(capsys):

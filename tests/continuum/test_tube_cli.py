@@ -42,14 +42,14 @@ def test_tube_cli_through_granpipe_entry_point_and_bad_input(tmp_path, capsys):
     status = main(["continuum", "tube", "--J", "-5", "--duration", "0.01"])
     assert status == 2
     err = capsys.readouterr().err
-    assert "mobility_prefactor" in err and "-5" in err
+    assert "'--J' = -5" in err           # the flag the user typed, not mobility_prefactor
     status = main(["continuum", "tube", "--length", "0.2", "--duration", "0.02", "--no-figures",
                    "--json", "--outlet-law", "beverloo"])
     assert status == 0
     assert json.loads(capsys.readouterr().out)["run"]["params"]["outlet_law"] == "beverloo"
     status = main(["continuum", "tube", "--orifice-area", "2", "--duration", "0.01"])
     assert status == 2
-    assert "outlet_area_fraction" in capsys.readouterr().err
+    assert "'--orifice-area' = 2" in capsys.readouterr().err
 
 
 def test_tube_compare_writes_the_mechanism_rows_of_the_table(tmp_path, capsys):
