@@ -69,7 +69,8 @@ def require_range(name: str, value: Any, lo: float | None = None, hi: float | No
     right = ")" if hi_open or hi is None else "]"
     interval = f"{left}{'-inf' if lo is None else lo}, {'inf' if hi is None else hi}{right}"
     if not _is_real(value):
-        raise ParameterError(name, value, f"a finite real number in {interval}")
+        raise ParameterError(name, value, f"a finite real number in {interval}",
+                             "is missing" if value is None else "is not a finite real number")
     if lo is not None and (value < lo or (lo_open and value == lo)):
         raise ParameterError(name, value, interval)
     if hi is not None and (value > hi or (hi_open and value == hi)):
@@ -85,7 +86,8 @@ def require_choice(name: str, value: Any, choices) -> None:
     """Require ``value`` to be one of ``choices``."""
     choices = tuple(choices)
     if value not in choices:
-        raise ParameterError(name, value, "one of " + ", ".join(repr(c) for c in choices))
+        raise ParameterError(name, value, "one of " + ", ".join(repr(c) for c in choices),
+                             "is not one of the choices")
 
 
 def load_toml(path, name: str, what: str) -> dict:

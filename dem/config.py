@@ -439,6 +439,8 @@ def _extension_error(table: str, err: ParameterError) -> ParameterError:
     problem = err.problem
     if problem == "is out of range" and str(err.allowed).startswith("a known key"):
         problem = "is not a known key"
+    elif problem == "is out of range" and err.value is None:
+        problem = "is missing"
     return ParameterError(name, err.value, err.allowed, problem)
 
 

@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import ctypes
 import os
+import time
 from pathlib import Path
 
 import numpy as np
@@ -47,6 +48,10 @@ _SETUP_CHANGING = frozenset({
     "displace_atoms", "change_box", "communicate", "atom_modify", "thermo_style",
     "thermo_modify", "processors",
 })
+
+
+class RunTimeout(RuntimeError):
+    """An in-process run went past its wall-time limit (``Engine.deadline``)."""
 
 
 class Engine:
@@ -83,6 +88,7 @@ class Engine:
         self._trampoline = None           # the ctypes function LIGGGHTS calls (kept alive here)
         self._gates = {}                  # fix id → the shim's gate state (dem/callback.py)
         self._linear_forces = {}          # fix id → the shim's linear-force state
+        self.deadline = None              # time.monotonic() after which run() raises RunTimeout
 
     # ------------------------------------------------------------------ lifecycle
     def close(self) -> None:
@@ -221,6 +227,9 @@ class Engine:
         n_steps = int(n_steps)
         if n_steps < 0:
             raise ValueError(f"n_steps must be >= 0, got {n_steps}")
+        if self.deadline is not None and time.monotonic() > self.deadline:
+            raise RunTimeout(f"the run passed its wall-time limit at step {self.step} (a run "
+                             "is called in chunks; the limit is checked before each)")
         do_pre = self._needs_setup or bool(pre)
         self.lib.command(f"run {n_steps} pre {'yes' if do_pre else 'no'} post {'yes' if post else 'no'}")
         self._needs_setup = False

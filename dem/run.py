@@ -74,6 +74,27 @@ GRAVITY = GRAVITY_M_S2
 BLOWUP_SPEED_M_S = 20.0     # a granular column under gravity never gets near this
 BLOWUP_CHECK_STEPS = 50     # a blow-up does not heal: checking every 50 steps catches it
 IN_RUN_ENV = "GRANPIPE_IN_RUN"   # "0": drive in_run hooks with `run N` chunks anyway (comparisons)
+RUN_TIMEOUT_ENV = "GRANPIPE_RUN_TIMEOUT_S"   # default wall-time limit of an in-process run
+HARD_LIMIT_GRACE_S = 60.0        # then faulthandler ends a run stuck inside one LIGGGHTS call
+
+
+class _hard_limit:
+    """``faulthandler.dump_traceback_later(timeout + grace, exit=True)`` while the run goes:
+    the soft limit (Engine.deadline) is only checked between chunks."""
+
+    def __init__(self, timeout_s):
+        self.timeout_s = timeout_s
+
+    def __enter__(self):
+        if self.timeout_s is not None:
+            import faulthandler
+            faulthandler.dump_traceback_later(self.timeout_s + HARD_LIMIT_GRACE_S, exit=True)
+        return self
+
+    def __exit__(self, *exc):
+        if self.timeout_s is not None:
+            import faulthandler
+            faulthandler.cancel_dump_traceback_later()
 
 
 class SettleError(RuntimeError):
@@ -374,7 +395,8 @@ def settled_measurements(engine, cfg: SectionConfig, deck: Deck) -> dict:
 
 def run_section_inprocess(cfg: SectionConfig, run_dir, *, cache_dir=None, use_cache: bool = True,
                           hooks=(), progress=None, comm=None, extra_commands=(),
-                          checkpoint_every_s: float | None = None, resume: bool = False) -> dict:
+                          checkpoint_every_s: float | None = None, resume: bool = False,
+                          timeout_s: float | None = None) -> dict:
     """Run a section in this process and write its run directory; return the summary dict.
 
     Stages: settle (unless the packing is cached) → static (plugged) → open → flow → and, with
@@ -401,6 +423,10 @@ def run_section_inprocess(cfg: SectionConfig, run_dir, *, cache_dir=None, use_ca
     resume : bool
         Continue from ``run_dir``'s last complete checkpoint if it exists and belongs to this
         config (same config and extra commands, same number of ranks); otherwise start afresh.
+    timeout_s : float or None
+        Wall-time limit of the whole run (default ``$GRANPIPE_RUN_TIMEOUT_S``, else none):
+        checked before every ``run`` chunk (:class:`dem.engine.RunTimeout`); a hang inside one
+        LIGGGHTS call is ended by ``faulthandler`` 60 s later (traceback on stderr, exit 1).
     """
     from continuum.validate import require_positive
     from dem.checkpoint import (CHECKPOINT_DIR, Checkpointer, config_digest, read_checkpoint,
@@ -441,7 +467,13 @@ def run_section_inprocess(cfg: SectionConfig, run_dir, *, cache_dir=None, use_ca
     o, g, mat = cfg.output, cfg.geometry, cfg.material
     progress_steps = max(1, round(max(0.002, 0.02 * cfg.protocol.flow_s) / deck.dt_s))
 
-    with Engine(run_dir / "log.liggghts", comm=comm) as engine:
+    if timeout_s is None and os.environ.get(RUN_TIMEOUT_ENV):
+        timeout_s = float(os.environ[RUN_TIMEOUT_ENV])
+    if timeout_s is not None:
+        require_positive("timeout_s", timeout_s)
+    with Engine(run_dir / "log.liggghts", comm=comm) as engine, _hard_limit(timeout_s):
+        if timeout_s is not None:
+            engine.deadline = time.monotonic() + timeout_s
         clock = _Clock(progress, deck.n_beads)
         # hooks refreshed inside the runs when the callback shim is available (dem/callback.py)
         wants_in_run = any(_in_run(h) for h in hooks)

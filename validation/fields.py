@@ -294,7 +294,8 @@ def load_fields(run_dir) -> Fields:
         # empty, truncated or corrupt (np.load: EOFError on an empty file, BadZipFile on a
         # damaged archive, ValueError on a bad member)
         raise FieldsError(f"cannot read {path}: not a complete fields file "
-                          f"({type(err).__name__}: {' '.join(str(err).split()) or 'empty'})") from None
+                          f"({type(err).__name__}: {' '.join(str(err).split()) or 'empty'}); "
+                          f"expected the {FIELDS_FILENAME} a coupled run writes") from None
     missing = [k for k in (*REQUIRED_ARRAYS, *REQUIRED_SCALARS) if k not in stored]
     if missing:
         raise FieldsError(f"{path} lacks required key(s) {', '.join(missing)}; present: "
