@@ -205,6 +205,14 @@ class Engine:
             if self._callback_error is None:
                 self._callback_error = err
 
+    def check_deadline(self) -> None:
+        """Raise :class:`RunTimeout` if :attr:`deadline` (``time.monotonic()``) has passed;
+        :meth:`run` calls it before each run, drivers that issue ``run`` commands themselves
+        call it between them."""
+        if self.deadline is not None and time.monotonic() > self.deadline:
+            raise RunTimeout(f"the run passed its wall-time limit at step {self.step} (a run "
+                             "is called in chunks; the limit is checked before each)")
+
     def commands(self, lines) -> None:
         """Issue several commands in order (each via ``lammps_command``)."""
         for line in lines:
@@ -227,9 +235,7 @@ class Engine:
         n_steps = int(n_steps)
         if n_steps < 0:
             raise ValueError(f"n_steps must be >= 0, got {n_steps}")
-        if self.deadline is not None and time.monotonic() > self.deadline:
-            raise RunTimeout(f"the run passed its wall-time limit at step {self.step} (a run "
-                             "is called in chunks; the limit is checked before each)")
+        self.check_deadline()
         do_pre = self._needs_setup or bool(pre)
         self.lib.command(f"run {n_steps} pre {'yes' if do_pre else 'no'} post {'yes' if post else 'no'}")
         self._needs_setup = False

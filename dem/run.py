@@ -352,6 +352,7 @@ def _settle(engine, deck: Deck, hooks, clock, run_dir, started):
             _run_stage(engine, "settle", deck.settle_chunk_steps, active, [], clock,
                        deck.settle_chunk_steps, run_dir, started, announce=False)
         else:
+            engine.check_deadline()
             engine.command(f"run {deck.settle_chunk_steps}")   # exactly the deck's command
         vrms = engine.variable("vrms")
         vrms_bulk = engine.variable("vrms_bulk")
