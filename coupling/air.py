@@ -22,6 +22,12 @@ Discretisation (finite volumes, bins of width h, cell-centred p, fluxes on faces
   and isothermal air, F_f = −(K ρ_ref/(2 η p_ref h))(p_f² − p_{f−1}²): the steady discrete
   profile has p² exactly linear, as the continuous one does.
 - Open end: a ghost pressure on the end face at distance h/2 (fixed p_end); closed end: F = 0.
+- Bins of varying cross-section (a column carried through the outlet cone): with A_j/A the
+  bin's mean area and A_f/A the face's, both relative to the tube's A = π R², the state stays
+  the air mass per unit TUBE cross-section, m_j = ρ_j φ_j h A_j/A; a face's mass flux scales
+  with its area, and two half-bins conduct in series through their own areas, so the same
+  kernel runs on φ_j A_j/A, K_j A_j/A (the harmonic face mean of K A is the series conductance)
+  and w_f A_f/A. The volume fluxes reported are per unit area of each face.
 - Time: backward Euler. Given the new porosity, the predictor p* = p(m^n/(φ^{n+1} h)) already
   contains the compression of the air in each bin by the grains; Newton iterations (face
   densities frozen, upwind densities linearised) on the tridiagonal system
@@ -90,10 +96,13 @@ class AirColumn:
     bin_width_m : float or None
         Bin width actually used, m (the hook adjusts ``params.bin_width_m`` so the bins tile
         the column); default ``params.bin_width_m``.
+    bin_area_ratio, face_area_ratio : (n_bins,), (n_bins+1,) arrays or None
+        Mean cross-section of each bin and area of each face over the tube's π R² (module
+        docstring); None: a uniform tube.
     """
 
     def __init__(self, params, n_bins, particle_fraction, initial_pressure_pa=None,
-                 bin_width_m=None):
+                 bin_width_m=None, bin_area_ratio=None, face_area_ratio=None):
         self.params = params
         self.n_bins = int(n_bins)
         self.h_m = float(params.bin_width_m if bin_width_m is None else bin_width_m)
@@ -109,12 +118,20 @@ class AirColumn:
         if c.shape != (self.n_bins,):
             raise ValueError(f"particle_fraction has shape {c.shape}, expected ({self.n_bins},)")
         self.phi = 1.0 - np.minimum(c, 0.95)
+        if (bin_area_ratio is None) != (face_area_ratio is None):
+            raise ValueError("bin_area_ratio and face_area_ratio go together")
+        self.bin_area_ratio = self.face_area_ratio = None
+        if bin_area_ratio is not None:
+            self.bin_area_ratio = np.array(bin_area_ratio, dtype=float).reshape(self.n_bins)
+            self.face_area_ratio = np.array(face_area_ratio, dtype=float).reshape(self.n_bins + 1)
         if initial_pressure_pa is None:
             self.pressure_pa = np.full(self.n_bins, self.p_ref_pa)
         else:
             self.pressure_pa = np.array(initial_pressure_pa, dtype=float)
         rho = self.rho_ref_kg_m3 * (self.pressure_pa / self.p_ref_pa) ** (1.0 / self.n_exp)
         self.mass_kg_m2 = rho * self.phi * self.h_m
+        if self.bin_area_ratio is not None:
+            self.mass_kg_m2 = self.mass_kg_m2 * self.bin_area_ratio
         self.face_flux_kg_m2_s = np.zeros(self.n_bins + 1)
         self.face_advection_m_s = np.zeros(self.n_bins + 1)
         self.velocity_m_s = np.zeros(self.n_bins)
@@ -149,8 +166,11 @@ class AirColumn:
         else:
             w = np.asarray(face_advection_m_s, dtype=float)
         self.face_advection_m_s = w
-        mass, p, flux = air_step(self.mass_kg_m2, self.phi, w,
-                                 self.permeability_m2, float(dt_s), self.h_m,
+        phi, k = self.phi, self.permeability_m2
+        if self.bin_area_ratio is not None:
+            phi, k, w = phi * self.bin_area_ratio, k * self.bin_area_ratio, w * self.face_area_ratio
+        mass, p, flux = air_step(self.mass_kg_m2, phi, w,
+                                 k, float(dt_s), self.h_m,
                                  float(self.params.viscosity_pa_s), self.n_exp, self.p_ref_pa,
                                  self.rho_ref_kg_m3, self.top_kind, self.top_p_pa,
                                  self.bot_kind, self.bot_p_pa,
@@ -166,7 +186,7 @@ class AirColumn:
     # -- derived quantities ---------------------------------------------------------------------
     @property
     def total_mass_kg_m2(self) -> float:
-        """Σ m_j, air mass in the column per unit cross-section, kg/m²."""
+        """Σ m_j, air mass in the column per unit (tube) cross-section, kg/m²."""
         return float(np.sum(self.mass_kg_m2))
 
     def end_pressures(self):
@@ -205,6 +225,8 @@ class AirColumn:
         rho_face[1:-1] = 0.5 * (rho[:-1] + rho[1:])
         rho_face[0] = 0.5 * (rho[0] + self.density(p_top))
         rho_face[-1] = 0.5 * (rho[-1] + self.density(p_bot))
+        if self.face_area_ratio is not None:
+            rho_face = rho_face * self.face_area_ratio
         return self.face_flux_kg_m2_s / rho_face
 
     def top_volume_flux_m_s(self):

@@ -13,8 +13,14 @@ Every ``coupling_interval_steps`` DEM steps :class:`AirCoupling`:
 4. feeds the instruments (coupling/instruments.py).
 
 The air column runs from the top of the section (depth 0, z = z_section_top) down to the top
-of the cone (depth L, z = z_cone_top); its ``bin_width_m`` is adjusted to L / round(L/h) so the
-bins tile it exactly. Beads above the section (the recycling rain) or in the cone feel no air.
+of the cone (``column_bottom = "cone_top"``) or through the cone to the aperture plane
+(``"aperture"``, z = 0); its ``bin_width_m`` is adjusted to L / round(L/h) so the bins tile it
+exactly. In the cone each bin's volume is the exact volume of the cone between its faces and
+each face's area the cone's section there (:func:`column_areas`): the beads' volumes are split
+between bins by the same plane cuts, and c is that volume over the bin's. Beads above the
+section (the recycling rain), below the column's bottom, or in the cone of a ``"cone_top"``
+column feel no air. An outlet forcing (coupling/params.py) sets the open bottom's pressure at
+every refresh.
 
 How LIGGGHTS applies the force, two ways to the same arithmetic:
 
@@ -64,9 +70,10 @@ from coupling.binning import (bin_averages, bin_particles_and_faces, bin_particl
 from coupling.forces import bin_force_coefficients, check_coupling_interval
 from coupling.instruments import Recorder
 from coupling.params import AirParams
+from coupling.slabs import SlabRecorder
 
-__all__ = ["AirCoupling", "column_geometry", "regime_number_of", "air_force_commands",
-           "bind_air_force", "native_force_available"]
+__all__ = ["AirCoupling", "column_geometry", "column_areas", "regime_number_of",
+           "air_force_commands", "bind_air_force", "native_force_available"]
 
 FORCE_FIX = "air_force"
 # the compiled linear force's per-atom fields (fix ids = field names)
@@ -119,6 +126,38 @@ def column_geometry(section_config):
             float(layout.tube_radius_m), float(section_config.material.density_kg_m3))
 
 
+def column_areas(z_top_m, n_bins, h_m, tube_radius_m, aperture_radius_m, z_cone_top_m):
+    """Cross-sections of an air column that may reach into the outlet cone.
+
+    The cone's radius grows linearly from the aperture radius at z = 0 to R at z_cone_top
+    (LIGGGHTS z up); bin j spans z_top − (j+1) h .. z_top − j h.
+
+    Returns
+    -------
+    bin_area_ratio : (n_bins,) array
+        Exact volume inside tube and cone between the bin's faces / (π R² h).
+    face_area_ratio : (n_bins+1,) array
+        π r(z_f)² / π R² at each face (1 in the tube).
+    """
+    R, ra, zc = float(tube_radius_m), float(aperture_radius_m), float(z_cone_top_m)
+    faces = z_top_m - np.arange(n_bins + 1) * h_m
+
+    def radius(z):
+        if zc <= 0.0:
+            return np.full_like(z, R)
+        return np.where(z >= zc, R, ra + (R - ra) * np.clip(z, 0.0, zc) / zc)
+
+    def volume_below(z):
+        """Volume inside the wall from z = 0 up to z, m³ (frustum, then cylinder)."""
+        zi = np.clip(z, 0.0, zc)
+        r = radius(zi)
+        cone = math.pi * zi * (ra * ra + ra * r + r * r) / 3.0
+        return cone + math.pi * R * R * np.maximum(z - zc, 0.0)
+
+    vol = volume_below(faces[:-1]) - volume_below(faces[1:])
+    return vol / (math.pi * R * R * h_m), radius(faces) ** 2 / (R * R)
+
+
 def regime_number_of(params: AirParams, length_m: float, c: float) -> float:
     """L v_sound / D (SPEC §7) for this air model at particle fraction c."""
     if params.permeability == "fixed":
@@ -163,14 +202,26 @@ class AirCoupling:
         self.interval_steps = int(air_params.coupling_interval_steps)
         self.initial_pressure_pa = initial_pressure_pa
         self.record = bool(record)
-        (self.z_top_m, self.z_bottom_m, self.tube_radius_m,
+        (self.z_top_m, self.z_cone_top_m, self.tube_radius_m,
          self.grain_density_kg_m3) = column_geometry(section_config)
+        self.through_cone = air_params.column_bottom == "aperture"
+        self.z_bottom_m = 0.0 if self.through_cone else self.z_cone_top_m
+        self.tube_length_m = self.z_top_m - self.z_cone_top_m
         self.length_m = self.z_top_m - self.z_bottom_m
         self.n_bins = max(1, int(round(self.length_m / air_params.bin_width_m)))
         self.h_m = self.length_m / self.n_bins
         self.area_m2 = math.pi * self.tube_radius_m ** 2
         self.bin_volume_m3 = self.area_m2 * self.h_m
         self.z_m = (np.arange(self.n_bins) + 0.5) * self.h_m
+        self.bin_area_ratio = self.face_area_ratio = None
+        if self.through_cone:
+            self.bin_area_ratio, self.face_area_ratio = column_areas(
+                self.z_top_m, self.n_bins, self.h_m, self.tube_radius_m,
+                0.5 * float(section_config.geometry.aperture_m), self.z_cone_top_m)
+        self.forced = air_params.outlet_forcing != "none"
+        self.outlet_q_m_s = 0.0
+        self.slabs = SlabRecorder(self.z_top_m, self.tube_length_m,
+                                  air_params.slab_thickness_m or air_params.bin_width_m)
         self.column = None
         self.recorder = None
         self.outlet_open_time_s = math.nan
@@ -207,13 +258,15 @@ class AirCoupling:
         initial = None
         if self.initial_pressure_pa is not None:
             initial = np.asarray(self.initial_pressure_pa(self.z_m), dtype=float)
-        self.column = AirColumn(p, self.n_bins, self.c, initial, bin_width_m=self.h_m)
+        self.column = AirColumn(p, self.n_bins, self.c, initial, bin_width_m=self.h_m,
+                                bin_area_ratio=self.bin_area_ratio,
+                                face_area_ratio=self.face_area_ratio)
         self.column.velocity_m_s = self.v.copy()
         if self.face_advection is not None:
             self.column.face_advection_m_s = self.face_advection.copy()
         probes = p.probe_depths_m if p.probe_depths_m is not None else tuple(
-            self.length_m * f for f in (0.25, 0.5, 0.75))
-        slices = p.slice_depths_m if p.slice_depths_m is not None else (0.5 * self.length_m,)
+            self.tube_length_m * f for f in (0.25, 0.5, 0.75))
+        slices = p.slice_depths_m if p.slice_depths_m is not None else (0.5 * self.tube_length_m,)
         for name, depths in (("probe_depths_m", probes), ("slice_depths_m", slices)):
             for d in depths:
                 if not 0.0 <= d <= self.length_m:
@@ -232,12 +285,20 @@ class AirCoupling:
             print(f"granpipe air: WARNING drag relaxation time {self.interval_check.relaxation_time_s:.3g} s "
                   f"is below the DEM step {engine.dt_s:.3g} s: explicit drag unstable", file=sys.stderr)
         self.last_time_s = float(time_s)
+        if self.record and self.slabs.slab_of_id is None:
+            self.slabs.tag(engine, time_s, self.z_m, self.c)
         if math.isnan(self.outlet_open_time_s):
             # dem runs the plugged "static" stage first (if any), then opens: the first stage
             # this hook sees starts now.
             self.outlet_open_time_s = float(time_s) + self._static_steps() * engine.dt_s
         if self.record:
             self._sample(time_s)
+
+    def outlet_pressure_pa(self, time_s: float) -> float:
+        """The open bottom end's pressure at ``time_s``, Pa (the forcing counts from the
+        outlet's opening; coupling/params.py)."""
+        return self.params.bottom_end_pressure_pa + self.params.outlet_pressure_offset_pa(
+            float(time_s) - self.outlet_open_time_s)
 
     def _static_steps(self) -> int:
         from dem.deck import build_deck
@@ -258,16 +319,17 @@ class AirCoupling:
         self._bin(engine)
         col = self.column
         n_sub = self.params.air_substeps
-        for _ in range(n_sub):
+        for k in range(n_sub):
+            if self.forced:
+                col.bot_p_pa = self.outlet_pressure_pa(self.last_time_s + (k + 1) * dt / n_sub)
             col.step(dt / n_sub, self.c, self.v, self.face_advection)
             if self.record:
-                self.recorder.accumulate(dt / n_sub, col.top_volume_flux_m_s(),
-                                         float(self.c[-1] * self.v[-1]))
+                self.recorder.accumulate(dt / n_sub, col.top_volume_flux_m_s(), self.outlet_q_m_s)
         self._apply_forces(engine)
         self.last_time_s = float(time_s)
         self.n_refresh += 1
         if self.record and self.recorder.due(time_s):
-            self._sample(time_s)
+            self._sample(time_s, engine)
 
     def resume(self, engine) -> None:
         """Re-derive the per-atom force fields after ``read_restart`` (checkpoint resume).
@@ -291,6 +353,9 @@ class AirCoupling:
             npz, csv = self.recorder.write(run_dir, self.fields_scalars())
             summary["fields_file"] = npz.name
             summary["probes_file"] = csv.name
+            if self.slabs.slab_of_id is not None:
+                slabs = self.slabs.write(run_dir, self.slab_scalars())
+                summary["slabs_file"] = slabs.name
         return summary
 
     # ------------------------------------------------------------------ internals
@@ -332,6 +397,19 @@ class AirCoupling:
             # c, v̄, and the air the grains carry through each face, (1 − c_f) v_f
             self.c, self.v, self.face_advection = bin_averages(
                 vol, mom, area, flux, self.bin_volume_m3, self.area_m2)
+        if self.through_cone:
+            # the same sums over the cone's own bin volumes and face areas
+            self.c = self.c / self.bin_area_ratio
+            if area is not None:
+                face_area = self.area_m2 * self.face_area_ratio
+                v_face = np.where(area > 0.0, flux / np.where(area > 0.0, area, 1.0), 0.0)
+                self.face_advection = (1.0 - np.minimum(area / face_area, 0.95)) * v_face
+                # grains leaving through the aperture, per unit TUBE area (q of SPEC §1)
+                self.outlet_q_m_s = float(flux[-1]) / self.area_m2
+            else:
+                self.outlet_q_m_s = float(self.c[-1] * self.v[-1] * self.bin_area_ratio[-1])
+        else:
+            self.outlet_q_m_s = float(self.c[-1] * self.v[-1])
 
     def _apply_forces(self, engine) -> None:
         col = self.column
@@ -360,11 +438,24 @@ class AirCoupling:
                 total = float(engine.allreduce_sum(total))
             self.last_total_force_up_n = total
 
-    def _sample(self, time_s) -> None:
+    def _sample(self, time_s, engine=None) -> None:
         col = self.column
         p_top, p_bot = col.end_pressures()
         self.recorder.sample(time_s, self.c, self.v, col.pressure_pa, p_top, p_bot,
                              col.superficial_air_flux_m_s())
+        if engine is not None and self.slabs.slab_of_id is not None:
+            self.slabs.sample(time_s, engine, self.z_m, self.gradient_pa_m,
+                              self._bead_force_up(engine), p_bot)
+
+    def _bead_force_up(self, engine):
+        """The air force LIGGGHTS applies to each local bead now, N, z up: a − b v_z."""
+        if self.native_force:
+            a = engine.extract_fix_peratom(FIELD_FORCE_UP)
+            b = engine.extract_fix_peratom(FIELD_DRAG)
+        else:
+            a = engine.extract_fix_peratom_array(FIELD_EXPLICIT_FORCE, 3)[:, 2]
+            b = engine.extract_fix_peratom(FIELD_DRAG_COEFFICIENT)
+        return a - b * engine.velocities()[:, 2]
 
     # ------------------------------------------------------------------ reporting
     def bed_particle_fraction(self) -> float:
@@ -373,7 +464,7 @@ class AirCoupling:
         return float(np.mean(self.c[dense])) if np.any(dense) else float(np.mean(self.c))
 
     def regime_number(self) -> float:
-        return regime_number_of(self.params, self.length_m, self.bed_particle_fraction())
+        return regime_number_of(self.params, self.tube_length_m, self.bed_particle_fraction())
 
     def expected_net_force_up_n(self) -> float:
         """π R² (p_bottom_end − p_top_end), N (z up): what the grains must feel in total."""
@@ -385,10 +476,20 @@ class AirCoupling:
             "outlet_open_time_s": self.outlet_open_time_s,
             "outlet_close_time_s": self.outlet_close_time_s, "p0_pa": self.params.p0_pa,
             "tube_radius_m": self.tube_radius_m, "grain_density_kg_m3": self.grain_density_kg_m3,
-            "section_length_m": self.length_m, "outlet_z_m": self.length_m,
+            "section_length_m": self.tube_length_m, "outlet_z_m": self.tube_length_m,
+            "aperture_z_m": self.length_m,
             "permeability_scale": self.params.permeability_scale,
             "regime_number": self.regime_number(),
         }
+
+    def slab_scalars(self) -> dict:
+        from dem.deck import GRAVITY_M_S2
+
+        return {"outlet_open_time_s": self.outlet_open_time_s,
+                "outlet_close_time_s": self.outlet_close_time_s, "p0_pa": self.params.p0_pa,
+                "tube_radius_m": self.tube_radius_m,
+                "grain_density_kg_m3": self.grain_density_kg_m3,
+                "section_length_m": self.tube_length_m, "gravity_m_s2": GRAVITY_M_S2}
 
     def summary(self) -> dict:
         col = self.column

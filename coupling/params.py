@@ -14,30 +14,64 @@ K = (1 − c)³ d² / (180 c²) at the local c; ``"fixed"`` uses ``permeability_
 Either is then multiplied by ``permeability_scale`` — SPEC §7's "K scaled down 100×" is
 ``permeability_scale = 0.01``; every result of such a run must be labelled with its regime
 number L·v_sound/D (coupling reports it).
+
+Where the column ends (``column_bottom``): ``"cone_top"`` ends the air at the top of the outlet
+cone, so beads in the cone feel no air; ``"aperture"`` carries it through the cone down to the
+aperture plane, in bins whose cross-section follows the cone (coupling/hook.py), so an outlet
+pressure acts on the grains where the flow is controlled — the paper's "periodic injections
+and suctions of air close to the constriction".
+
+Forced intermittency (``outlet_forcing``, SPEC §2's last observation): the pressure of the open
+bottom end becomes p_bottom + δp(t), with t counted from the outlet's opening (δp = 0 before):
+
+- ``"square"``: δp = offset + A during the first ``outlet_duty`` of each period (injection:
+  the grains are held), offset − A for the rest (suction: they are released);
+- ``"sine"``: δp = offset + A sin(2π (t/T + phase));
+- ``"table"``: δp linear between the points (``outlet_table_time_s``,
+  ``outlet_table_pressure_pa``), held at the last value after the last point, or repeated
+  every ``outlet_period_s`` when that is set.
+
+``outlet_phase`` (a fraction of the period) shifts square and sine waves. Forcing needs an open
+bottom that reaches the aperture (``column_bottom = "aperture"``).
 """
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
 from typing import Any, Mapping
+
+import numpy as np
 
 from continuum.relations import (AIR_VISCOSITY_PA_S, GAMMA_AIR, GRAIN_DIAMETER_M, P0_PA)
 from continuum.validate import (ParameterError, require_choice, require_positive,
                                 require_range)
 
-__all__ = ["AirParams", "BOUNDARY_KINDS", "THERMODYNAMICS", "PERMEABILITY_MODELS"]
+__all__ = ["AirParams", "BOUNDARY_KINDS", "THERMODYNAMICS", "PERMEABILITY_MODELS",
+           "COLUMN_BOTTOMS", "OUTLET_FORCINGS"]
 
 BOUNDARY_KINDS = ("open", "closed")
 THERMODYNAMICS = ("isentropic", "isothermal")
 PERMEABILITY_MODELS = ("carman_kozeny", "fixed")
+COLUMN_BOTTOMS = ("cone_top", "aperture")
+OUTLET_FORCINGS = ("none", "square", "sine", "table")
+# keys that belong to one forcing waveform only (a key set for another one is refused)
+_FORCING_KEYS = {
+    "outlet_amplitude_pa": ("square", "sine"),
+    "outlet_period_s": ("square", "sine", "table"),
+    "outlet_duty": ("square",),
+    "outlet_phase": ("square", "sine"),
+    "outlet_table_time_s": ("table",),
+    "outlet_table_pressure_pa": ("table",),
+}
 
 
-def _as_float_tuple(name: str, value: Any) -> tuple[float, ...]:
+def _as_float_tuple(name: str, value: Any, lo: float | None = 0.0) -> tuple[float, ...]:
     if isinstance(value, (str, bytes)) or not hasattr(value, "__iter__"):
         raise ParameterError(name, value, "a list of finite real numbers")
     out = []
     for item in value:
-        require_range(name, item, 0.0, None)
+        require_range(name, item, lo, None)
         out.append(float(item))
     return tuple(out)
 
@@ -96,6 +130,24 @@ class AirParams:
         Thickness of the slice probe, m (SPEC §1: 2 mm).
     sample_interval_s : float
         Interval between recorded samples of the fields and probes, s (simulated time).
+    column_bottom : {"cone_top", "aperture"}
+        Where the air column ends (module docstring).
+    outlet_forcing : {"none", "square", "sine", "table"}
+        Time-dependent outlet pressure (module docstring).
+    outlet_amplitude_pa, outlet_offset_pa : float
+        A and the offset of the forcing, Pa (relative to the bottom end's pressure).
+    outlet_period_s : float or None
+        T, s; required by square and sine, optional for a table (then it repeats).
+    outlet_duty : float
+        Fraction of a square period spent at offset + A (injection).
+    outlet_phase : float
+        Shift of square and sine waves, as a fraction of the period in [0, 1).
+    outlet_table_time_s, outlet_table_pressure_pa : tuple of float or None
+        The table's points: times since opening (s, increasing from 0) and δp (Pa).
+    slab_thickness_m : float or None
+        Thickness of the Lagrangian slabs recorded in slabs.npz (the beads of the tube are
+        tagged by depth when the hook starts; each slab keeps its beads), m. ``None``: the bin
+        width.
     """
 
     bin_width_m: float = 3.0 * GRAIN_DIAMETER_M
@@ -119,6 +171,16 @@ class AirParams:
     slice_depths_m: tuple[float, ...] | None = None
     slice_thickness_m: float = 2.0e-3
     sample_interval_s: float = 1.0e-4
+    column_bottom: str = "cone_top"
+    outlet_forcing: str = "none"
+    outlet_amplitude_pa: float = 0.0
+    outlet_offset_pa: float = 0.0
+    outlet_period_s: float | None = None
+    outlet_duty: float = 0.5
+    outlet_phase: float = 0.0
+    outlet_table_time_s: tuple[float, ...] | None = None
+    outlet_table_pressure_pa: tuple[float, ...] | None = None
+    slab_thickness_m: float | None = None
 
     def __post_init__(self):
         require_range("bin_width_m", self.bin_width_m, 1e-6, 0.1)
@@ -163,6 +225,71 @@ class AirParams:
                 object.__setattr__(self, name, _as_float_tuple(name, value))
         require_range("slice_thickness_m", self.slice_thickness_m, 1e-5, 0.1)
         require_positive("sample_interval_s", self.sample_interval_s)
+        require_choice("column_bottom", self.column_bottom, COLUMN_BOTTOMS)
+        if self.slab_thickness_m is not None:
+            require_range("slab_thickness_m", self.slab_thickness_m, 1e-5, 0.1)
+        self._validate_forcing()
+
+    def _validate_forcing(self) -> None:
+        kind = self.outlet_forcing
+        require_choice("outlet_forcing", kind, OUTLET_FORCINGS)
+        defaults = {f.name: f.default for f in dataclasses.fields(self)}
+        for key, kinds in _FORCING_KEYS.items():
+            if kind not in kinds and getattr(self, key) != defaults[key]:
+                raise ParameterError(key, getattr(self, key),
+                                     "unset unless outlet_forcing is one of "
+                                     + ", ".join(repr(k) for k in kinds))
+        if kind == "none":
+            if self.outlet_offset_pa != 0.0:
+                raise ParameterError("outlet_offset_pa", self.outlet_offset_pa,
+                                     "unset unless outlet_forcing is set (use bottom_pressure_pa "
+                                     "for a constant outlet pressure)")
+            return
+        if self.bottom_boundary != "open":
+            raise ParameterError("outlet_forcing", kind,
+                                 "'none' unless bottom_boundary = 'open' (the forcing is the "
+                                 "open outlet's pressure)")
+        if self.column_bottom != "aperture":
+            raise ParameterError("outlet_forcing", kind,
+                                 "'none' unless column_bottom = 'aperture' (the forcing must "
+                                 "reach the constriction)")
+        require_range("outlet_offset_pa", self.outlet_offset_pa, -0.5 * self.p0_pa,
+                      0.5 * self.p0_pa)
+        if kind in ("square", "sine"):
+            require_range("outlet_amplitude_pa", self.outlet_amplitude_pa, 0.0,
+                          0.5 * self.p0_pa, lo_open=True)
+            if self.outlet_period_s is None:
+                raise ParameterError("outlet_period_s", None,
+                                     f"a period in s (outlet_forcing = {kind!r} needs one)")
+            require_range("outlet_phase", self.outlet_phase, 0.0, 1.0, hi_open=True)
+        if self.outlet_period_s is not None:
+            require_range("outlet_period_s", self.outlet_period_s, 1e-6, 100.0)
+        if kind == "square":
+            require_range("outlet_duty", self.outlet_duty, 0.0, 1.0, lo_open=True, hi_open=True)
+        if kind == "table":
+            t, dp = self.outlet_table_time_s, self.outlet_table_pressure_pa
+            if t is None or dp is None:
+                raise ParameterError("outlet_table_time_s" if t is None else
+                                     "outlet_table_pressure_pa", None,
+                                     "a list of numbers (outlet_forcing = 'table' needs "
+                                     "outlet_table_time_s and outlet_table_pressure_pa)")
+            t = _as_float_tuple("outlet_table_time_s", t)
+            dp = _as_float_tuple("outlet_table_pressure_pa", dp, lo=-0.5 * self.p0_pa)
+            if len(t) != len(dp) or len(t) < 2:
+                raise ParameterError("outlet_table_pressure_pa", list(dp),
+                                     f"as many points as outlet_table_time_s ({len(t)}), at "
+                                     "least 2")
+            if t[0] != 0.0 or any(b <= a for a, b in zip(t, t[1:])):
+                raise ParameterError("outlet_table_time_s", list(t),
+                                     "times increasing strictly from 0 s")
+            if max(abs(x) for x in dp) > 0.5 * self.p0_pa:
+                raise ParameterError("outlet_table_pressure_pa", list(dp),
+                                     f"values within ±{0.5 * self.p0_pa:.6g} Pa")
+            if self.outlet_period_s is not None and self.outlet_period_s < t[-1]:
+                raise ParameterError("outlet_period_s", self.outlet_period_s,
+                                     f"at least the table's last time {t[-1]:.6g} s")
+            object.__setattr__(self, "outlet_table_time_s", t)
+            object.__setattr__(self, "outlet_table_pressure_pa", dp)
 
     # -- derived -----------------------------------------------------------------------------
     @property
@@ -179,6 +306,24 @@ class AirParams:
     def bottom_end_pressure_pa(self) -> float:
         """Pressure held at an open bottom, Pa."""
         return self.p0_pa if self.bottom_pressure_pa is None else float(self.bottom_pressure_pa)
+
+    def outlet_pressure_offset_pa(self, time_since_opening_s: float) -> float:
+        """δp(t) of the outlet forcing, Pa (module docstring); 0 before the opening (t < 0)."""
+        t = float(time_since_opening_s)
+        kind = self.outlet_forcing
+        if kind == "none" or t < 0.0:
+            return 0.0
+        if kind == "table":
+            times = self.outlet_table_time_s
+            if self.outlet_period_s is not None:
+                t = math.fmod(t, self.outlet_period_s)
+            return self.outlet_offset_pa + float(np.interp(t, times, self.outlet_table_pressure_pa))
+        frac = math.fmod(t / self.outlet_period_s + self.outlet_phase, 1.0)
+        if kind == "square":
+            wave = 1.0 if frac < self.outlet_duty else -1.0
+        else:
+            wave = math.sin(2.0 * math.pi * frac)
+        return self.outlet_offset_pa + self.outlet_amplitude_pa * wave
 
     @classmethod
     def from_mapping(cls, mapping: Mapping[str, Any]) -> "AirParams":
@@ -200,6 +345,9 @@ class AirParams:
         for key in ("probe_depths_m", "slice_depths_m"):
             if key in kwargs and kwargs[key] is not None:
                 kwargs[key] = _as_float_tuple(key, kwargs[key])
+        for key in ("outlet_table_time_s", "outlet_table_pressure_pa"):
+            if key in kwargs and kwargs[key] is not None:
+                kwargs[key] = _as_float_tuple(key, kwargs[key], lo=None)
         return cls(**kwargs)
 
     def to_mapping(self) -> dict[str, Any]:
