@@ -456,8 +456,8 @@ def check_extensions_fit(cfg: "SectionConfig") -> None:
       a longer interval records nothing after the start;
     - every ``probe_depths_m`` / ``slice_depths_m`` inside the column, [0, L].
 
-    The air column runs from the section top down to the cone top (coupling/hook.py), its
-    length L from dem's layout.
+    The air column runs from the section top down to the cone top, or to the aperture with
+    ``column_bottom = "aperture"`` (coupling/hook.py); its length L from dem's layout.
     """
     air = cfg.extension("air")
     if air is None or isinstance(air, Mapping):
@@ -465,11 +465,13 @@ def check_extensions_fit(cfg: "SectionConfig") -> None:
     from dem.deck import section_layout
 
     layout = section_layout(cfg)
-    length = float(layout.z_section_top_m - layout.z_cone_top_m)
+    # the column ends at the cone top, or (column_bottom = "aperture") at the aperture, z = 0
+    bottom = 0.0 if getattr(air, "column_bottom", None) == "aperture" else layout.z_cone_top_m
+    length = float(layout.z_section_top_m - bottom)
     width = getattr(air, "bin_width_m", None)
     if isinstance(width, (int, float)) and width > length:
         raise ParameterError("air.bin_width_m", width,
-                             f"<= the air column, {length:g} m (section top to cone top)",
+                             f"<= the air column, {length:.6g} m (section top to its bottom)",
                              "is wider than the air column")
     p = cfg.protocol
     run_s = p.static_s + p.flow_s + p.blocked_s
@@ -484,7 +486,7 @@ def check_extensions_fit(cfg: "SectionConfig") -> None:
             if not 0.0 <= d <= length:
                 raise ParameterError(f"air.{key}", list(depths),
                                      f"depths in [0, {length:.6g}] m (below the section top, above "
-                                     "the cone top)",
+                                     "the column's bottom)",
                                      f"has {d:g} m outside the air column")
 
 
