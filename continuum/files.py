@@ -40,9 +40,11 @@ def _atomic(path, write) -> Path:
             os.fsync(handle.fileno())
         os.chmod(tmp, 0o666 & ~_umask())      # mkstemp makes 0600; give the usual mode
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as err:
         if os.path.exists(tmp):
             os.unlink(tmp)
+        if isinstance(err, OSError) and not err.filename:   # a full disk: say which file
+            raise OSError(err.errno, err.strerror, os.fspath(path)) from err
         raise
     return path
 

@@ -100,9 +100,14 @@ def write_stl(path, points, triangles) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    meshio.write(os.fspath(tmp), meshio.Mesh(np.asarray(points, float), [("triangle", np.asarray(triangles))]),
-                 file_format="stl", binary=False)
-    os.replace(tmp, path)
+    try:
+        meshio.write(os.fspath(tmp), meshio.Mesh(np.asarray(points, float),
+                                                 [("triangle", np.asarray(triangles))]),
+                     file_format="stl", binary=False)
+        os.replace(tmp, path)
+    except BaseException:            # disk full, interrupted: no half-written mesh
+        tmp.unlink(missing_ok=True)
+        raise
     return path
 
 

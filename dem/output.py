@@ -40,8 +40,14 @@ def write_vtu_snapshot(path, positions_m, velocities_m_s, radii_m, ids, types) -
                                    "radius_m": np.asarray(radii_m)[order].astype(float),
                                    "velocity_m_s": np.asarray(velocities_m_s)[order].astype(float)})
     tmp = path.with_name(f".tmp{os.getpid()}.{path.name}")
-    meshio.write(os.fspath(tmp), mesh, file_format="vtu")
-    os.replace(tmp, path)
+    try:
+        meshio.write(os.fspath(tmp), mesh, file_format="vtu")
+        os.replace(tmp, path)
+    except BaseException as err:     # disk full, interrupted: no half-written snapshot
+        tmp.unlink(missing_ok=True)
+        if isinstance(err, OSError) and not err.filename:
+            raise OSError(err.errno, err.strerror, os.fspath(path)) from err   # say which file
+        raise
     return path
 
 

@@ -63,6 +63,7 @@ import numpy as np
 from dem.config import SectionConfig, to_toml
 from dem.deck import GRAVITY_M_S2, Deck, build_deck
 from dem.hooks import hook_name, hook_stages
+from continuum.files import atomic_save_npz
 from dem.output import (atomic_write_json, atomic_write_text, superficial_velocity_m_s,
                         write_flow_csv, write_pvd, write_vtu_snapshot)
 
@@ -519,10 +520,9 @@ def run_section_inprocess(cfg: SectionConfig, run_dir, *, cache_dir=None, use_ca
             clock.n_beads = engine.natoms
             summary["settled"] = settled_measurements(engine, cfg, deck)
             ids, (x, r) = _gather(engine, [engine.positions(), engine.radii()])
-            if rank0:
-                tmp = run_dir / f".settled.tmp{os.getpid()}.npz"
-                np.savez(tmp, ids=ids, positions_m=x, radii_m=r, time_s=engine.time_s)
-                os.replace(tmp, run_dir / "settled.npz")
+            if rank0:     # atomically: a failed write (disk full) leaves no half file
+                atomic_save_npz(run_dir / "settled.npz", ids=ids, positions_m=x, radii_m=r,
+                                time_s=engine.time_s)
             engine.commands(deck.tighten)
             engine.commands(deck.flow_thermo)
             if comm is not None:
