@@ -31,7 +31,13 @@ def register(subparsers) -> None:
 def _handle(args: argparse.Namespace) -> int:
     import os
 
+    from continuum.validate import require_output_dir
     from coupling.verify import run_verify
+
+    if args.out is not None:
+        require_output_dir("--out", args.out)              # before the first settle
+    if args.cache_dir is not None:
+        require_output_dir("--cache-dir", args.cache_dir)
 
     # The LIGGGHTS workers inherit stdout and print to it; with --json stdout must carry the
     # one JSON object only, so fd 1 points at stderr while the runs go.

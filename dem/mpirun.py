@@ -20,6 +20,12 @@ the job never hangs with one rank dead. The parent sees the ``mpirun`` exit stat
 :class:`dem.worker.EngineError` with the ``ERROR:`` line and the tails of the LIGGGHTS log,
 screen and ``mpirun.out`` (all ranks' stdout/stderr).
 
+Signals: mpirun runs in its own session (a Ctrl-C in the terminal reaches the parent only,
+which then stops the job), behind an exec wrapper that sets ``PR_SET_PDEATHSIG`` = SIGTERM
+(:func:`die_with_parent`), so even a SIGKILLed parent takes mpirun and its ranks with it; an
+interrupted parent SIGTERMs mpirun's process group and SIGKILLs it 5 s later
+(tests/dem/test_faults.py).
+
 The job description is ``RUN_DIR/mpi_job.json`` (config mapping, cache, extra commands,
 hooks, checkpoint settings), written atomically before the launch.
 """

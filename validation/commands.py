@@ -92,8 +92,15 @@ def _closure(args) -> int:
 
 
 def _demo(args) -> int:
-    from .demo import run_demo
+    from continuum.validate import ParameterError, require_output_dir
+    from .demo import demo_config, run_demo
     from dem.worker import EngineError
+    try:
+        demo_config(args.flow_s, args.permeability_scale)       # refused before any work
+    except ParameterError as err:
+        raise err.renamed({"protocol.flow_s": "--flow-s",
+                           "air.permeability_scale": "--permeability-scale"}) from None
+    require_output_dir("--out", args.out)
     try:
         report = run_demo(out_dir=args.out, use_cache=not args.no_cache, flow_s=args.flow_s,
                           permeability_scale=args.permeability_scale)

@@ -310,3 +310,14 @@ def test_disk_full_mid_run_is_one_line_and_writes_no_half_file(work):
     assert not (work / "full" / "summary.json").exists()
     assert not [f for f in (work / "full").rglob("*") if ".tmp" in f.name], \
         sorted(str(f) for f in (work / "full").rglob("*"))
+
+
+def test_dem_run_json_from_a_cached_packing_prints_exactly_one_json_object(work):
+    """LIGGGHTS' banner ("version 3 8") and screen output must not reach stdout."""
+    p = granpipe("dem", "run", "fault.toml", "--out", "json1", "--cache-dir", "cache", "--quiet",
+                 "--json", cwd=work, tag="json1")
+    assert p.wait(timeout=200) == 0, (work / "json1.stderr").read_text()[-3000:]
+    text = (work / "json1.stdout").read_text()
+    summary = json.loads(text)                 # the whole of stdout is one JSON object
+    assert text.strip().count("\n") == 0
+    assert summary["from_cache"] is True and summary["n_beads_end"] > 0

@@ -120,6 +120,12 @@ CASES = [
      ["'--checkpoint-every-s' = 0.0"], ["r4"]),
     ("run-checkpoint-negative", ["dem", "run", "tiny.toml", "--out", "r4", "--checkpoint-every-s", "-1"],
      ["'--checkpoint-every-s' = -1.0"], ["r4"]),
+    # demo and verify: arguments and outputs before the first settle
+    ("demo-flow-negative", ["demo", "--flow-s", "-1", "--out", "dm"], ["'--flow-s' = -1.0"], ["dm"]),
+    ("demo-permeability-0", ["demo", "--permeability-scale", "0", "--out", "dm"],
+     ["'--permeability-scale' = 0.0"], ["dm"]),
+    ("demo-out-file", ["demo", "--out", "afile"], ["'--out'", "existing file"], []),
+    ("verify-out-file", ["verify", "--quick", "--out", "afile"], ["'--out'", "existing file"], []),
     # batch
     ("batch-np-two", ["batch", "sweep_np_two.toml", "--out", "b3"],
      ["'runs[0].run.np' = 'two'", "not an integer"], ["b3"]),
