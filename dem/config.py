@@ -394,8 +394,12 @@ def _extension_mapping(obj) -> dict:
     return dict(obj)
 
 
-def config_from_mapping(data: Mapping[str, Any], load_extensions: bool = True) -> SectionConfig:
+def config_from_mapping(data: Mapping[str, Any], load_extensions: bool = True,
+                        written: Mapping | None = None) -> SectionConfig:
     """Build a validated :class:`SectionConfig` from a TOML-like mapping.
+
+    ``written``: table → the keys the user's file sets (:func:`load_config`), for the checks
+    of :func:`check_extensions_fit` that apply only to values the user chose.
 
     Unknown tables raise ParameterError naming the table; tables in :data:`EXTENSION_TABLES`
     are handed to their owner's parser (``Params.from_mapping``) when ``load_extensions``.
@@ -428,7 +432,7 @@ def config_from_mapping(data: Mapping[str, Any], load_extensions: bool = True) -
                                  "is not a known table")
     cfg = SectionConfig(**kwargs, extensions=tuple(extensions))
     if load_extensions:
-        check_extensions_fit(cfg)
+        check_extensions_fit(cfg, written)
     return cfg
 
 
@@ -444,7 +448,7 @@ def _extension_error(table: str, err: ParameterError) -> ParameterError:
     return ParameterError(name, err.value, err.allowed, problem)
 
 
-def check_extensions_fit(cfg: "SectionConfig") -> None:
+def check_extensions_fit(cfg: "SectionConfig", written: Mapping | None = None) -> None:
     """Cross-checks of an extension table against the section, before any run starts.
 
     dem does not know the extensions' classes (they are passed in by name); it reads the
@@ -452,8 +456,9 @@ def check_extensions_fit(cfg: "SectionConfig") -> None:
 
     - ``bin_width_m`` at most the air column (the section above the cone): the column must
       hold at least one bin;
-    - ``sample_interval_s`` at most the run's static + flow + blocked time when that is > 0:
-      a longer interval records nothing after the start;
+    - ``sample_interval_s``, when the user's file sets it (``written``: table → keys written
+      in the file; round trips through ``to_mapping`` write every key), at most the run's static + flow + blocked time when that is > 0: a longer
+      interval records nothing after the start (the default is left to short test runs);
     - every ``probe_depths_m`` / ``slice_depths_m`` inside the column, [0, L].
 
     The air column runs from the section top down to the cone top, or to the aperture with
@@ -476,7 +481,8 @@ def check_extensions_fit(cfg: "SectionConfig") -> None:
     p = cfg.protocol
     run_s = p.static_s + p.flow_s + p.blocked_s
     interval = getattr(air, "sample_interval_s", None)
-    if isinstance(interval, (int, float)) and run_s > 0 and interval > run_s:
+    explicit = written is not None and "sample_interval_s" in written.get("air", ())
+    if explicit and isinstance(interval, (int, float)) and run_s > 0 and interval > run_s:
         raise ParameterError("air.sample_interval_s", interval,
                              f"<= the run after settling, static_s + flow_s + blocked_s = {run_s:g} s",
                              "is longer than the run")
@@ -493,7 +499,8 @@ def check_extensions_fit(cfg: "SectionConfig") -> None:
 def load_config(path, load_extensions: bool = True) -> SectionConfig:
     """Read a TOML config file (see examples/) into a validated :class:`SectionConfig`."""
     data = load_toml(path, "CONFIG", "TOML file")
-    return config_from_mapping(data, load_extensions=load_extensions)
+    written = {name: set(table) for name, table in data.items() if isinstance(table, Mapping)}
+    return config_from_mapping(data, load_extensions=load_extensions, written=written)
 
 
 def _toml_value(value) -> str:

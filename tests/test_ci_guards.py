@@ -69,3 +69,11 @@ def test_a_test_has_a_time_limit():
     import tomllib
     cfg = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["pytest"]["ini_options"]
     assert 0 < int(cfg["timeout"]) <= 600
+
+
+def test_ci_run_sets_ci_and_checks_the_engine_tally():
+    """.ci/run refuses skips (CI=true) and fails when engine tests did not run."""
+    text = (ROOT / ".ci" / "run").read_text()
+    assert 'export CI="${CI:-true}"' in text and "GRANPIPE_TEST_TALLY" in text
+    lines = [ln for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
+    assert lines[-1].startswith("GRANPIPE_TEST_TALLY= python3 .ci/engine_tally.py")

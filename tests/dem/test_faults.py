@@ -256,14 +256,16 @@ def test_signal_to_batch_with_2_workers_and_a_second_batch_refused(work, sig):
             checkpoint_step(r) for r in out.glob("run-*"))
 
     kids = watch_engine_processes(p, both_running, timeout_s=240)
-    # a second batch on the same directory is refused, and touches nothing
-    before = sorted(str(x) for x in out.rglob("*"))
+    # a second batch on the same directory is refused, and touches nothing of the first's
+    # (the first keeps writing meanwhile: compare what only a batch start would write)
+    before = [(out / n).read_bytes() for n in ("batch.json", "batch.lock")]
     second = subprocess.run([sys.executable, "-m", "validation.cli", "batch", f"{name}.toml",
                              "--out", name, "--workers", "2"], cwd=work, env=_env(),
                             capture_output=True, text=True, timeout=60)
     assert second.returncode == 2, second.stderr[-2000:]
     assert "is in use by granpipe batch pid" in second.stderr.strip().splitlines()[-1]
-    assert sorted(str(x) for x in out.rglob("*")) == before
+    assert [(out / n).read_bytes() for n in ("batch.json", "batch.lock")] == before
+    assert f"pid {p.pid} " in (out / "batch.lock").read_text()
     p.send_signal(sig)
     assert p.wait(timeout=60) == 128 + int(sig), (work / f"{name}.stderr").read_text()[-3000:]
     assert not wait_gone(kids, 30), f"left running: {alive(kids)}"
