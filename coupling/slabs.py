@@ -151,11 +151,22 @@ class SlabRecorder:
         def stack(key, dtype=float):
             return np.array(r[key], dtype=dtype).reshape(nt, n)
 
+        def held(key, start):
+            """An emptied slab's entries hold its last value (``slab_count`` says it is no
+            longer whole), so every array stays finite."""
+            a = stack(key)
+            for k in np.flatnonzero(~np.isfinite(a).all(axis=0)):
+                col = a[:, k]
+                good = np.isfinite(col)
+                last = np.maximum.accumulate(np.where(good, np.arange(nt), -1))
+                a[:, k] = np.where(last >= 0, col[np.maximum(last, 0)], start[k])
+            return a
+
         arrays = {
             "time_s": np.array(r["time_s"], dtype=float),
             "tag_time_s": np.float64(self.tag_time_s),
-            "slab_depth_m": stack("depth"),
-            "slab_velocity_m_s": stack("velocity"),
+            "slab_depth_m": held("depth", self.reference_depth_m),
+            "slab_velocity_m_s": held("velocity", np.zeros(n)),
             "slab_air_force_n": stack("force"),
             "slab_pressure_gradient_pa_m": stack("gradient"),
             "slab_count": stack("count", np.int64),

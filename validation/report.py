@@ -3,7 +3,8 @@
 Sections (ids in the HTML): ``parameters``, ``spacetime`` (spatio-temporal diagrams),
 ``pressure`` (probe traces), ``loop`` (δp–δc with both isentropic lines, SPEC §4.6),
 ``closure`` (J regression, monotone fit, stability), ``fronts`` (front speeds and the
-mass-balance check, SPEC §4.8), ``continuum`` (bubble model with the DEM's J beside the DEM,
+mass-balance check, SPEC §4.8), ``cycles`` (one row per stop/start cycle: period beside the
+outlet forcing's, T_f per depth, both fronts; validation/cycles.py), ``continuum`` (bubble model with the DEM's J beside the DEM,
 SPEC §5), ``observations`` (SPEC §2 values beside the run's, each with its scale; front speeds
 with the regime number L·v_sound/D of SPEC §7).
 
@@ -27,6 +28,7 @@ from continuum.files import atomic_write_text
 
 from .closure import ClosureResult, ClosureSettings, extract_closure, j_stability
 from .continuum_fit import ContinuumComparison, compare_with_continuum
+from .cycles import cycle_table, forcing_period_s
 from .fields import Fields, load_fields
 from .fronts import FrontAnalysis, FrontRule, detect_fronts
 from . import diagrams
@@ -34,8 +36,8 @@ from . import diagrams
 __all__ = ["RunAnalysis", "analyse_run", "write_report", "SECTIONS", "observations_table",
            "atomic_write_text"]
 
-SECTIONS = ("parameters", "spacetime", "pressure", "loop", "closure", "fronts", "continuum",
-            "observations")
+SECTIONS = ("parameters", "spacetime", "pressure", "loop", "closure", "fronts", "cycles",
+            "continuum", "observations")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -433,6 +435,23 @@ def write_report(source, out: str | os.PathLike | None = None, *, analysis: RunA
     parts.append(_table(front_rows, ("front", "cycle", "speed (m/s)", "95 % interval", "bins",
                                      "direction")))
     parts.append(img("fronts", "fronts"))
+    cycles = cycle_table(a.fronts)
+    forcing = forcing_period_s(fields.summary)
+    parts.append("<h2 id='cycles'>Stop/start cycles</h2>")
+    parts.append("<p class='note'>" + html.escape(
+        f"{len(cycles)} cycle(s) detected; outlet forcing period "
+        + (f"{forcing * 1e3:.4g} ms" if forcing == forcing else "none (not forced)")
+        + ". T_f = stop − start time of the bins both fronts crossed (upper / lower quarter "
+          "of them); the period is start to next start (SPEC §2: T_f shorter near the top).")
+        + "</p>")
+    parts.append(_table([(c.cycle, f"{c.start_s * 1e3:.4g}", _fmt(c.period_s * 1e3),
+                          _fmt(c.flow_time_top_s * 1e3), _fmt(c.flow_time_bottom_s * 1e3),
+                          f"{c.decompaction_m_s:.4g} {_fmt(list(c.decompaction_ci_m_s))}",
+                          f"{_fmt(c.blockage_m_s)} {_fmt(list(c.blockage_ci_m_s))}")
+                         for c in cycles],
+                        ("cycle", "start (ms)", "period (ms)", "T_f top (ms)",
+                         "T_f bottom (ms)", "decompaction (m/s) [95 %]",
+                         "blockage (m/s) [95 %]")))
     parts.append("<h2 id='continuum'>Continuum model with the DEM's J beside the DEM</h2>")
     crow = [("J measured / J run in the model, c_max", f"{cmp_.j_closure:.4g} / "
              f"{_fmt(cmp_.j_model)}, {cmp_.c_max:.4f}"),

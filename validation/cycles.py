@@ -1,0 +1,87 @@
+"""Stop/start cycles of an intermittent run, one row per cycle (SPEC §2).
+
+The paper's intermittent regime is read cycle by cycle: a decompaction front runs up, the
+grains flow for T_f, a blockage front runs up, the column rests, and the next cycle starts
+after the period T. SPEC §2 also says T_f is shorter near the top than lower down and that T
+falls with q̄. For a run whose outlet pressure is forced (coupling/params.py) the period the
+section answers with is set beside the forcing's.
+
+From the fronts of validation/fronts.py (the k-th start and stop of every bin belong to
+cycle k), each :class:`CycleRow` holds the cycle's first start, the start-to-start period,
+the flowing time T_f = t_stop − t_start of every bin the cycle's two fronts both crossed, its
+means over the upper and the lower quarter of those bins, and the two front speeds with
+their intervals. A cycle without a blockage front (the run ended while flowing) has no T_f.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+from .fronts import FrontAnalysis
+
+__all__ = ["CycleRow", "cycle_table", "forcing_period_s"]
+
+
+@dataclasses.dataclass(frozen=True)
+class CycleRow:
+    """One stop/start cycle (module docstring); times in s, depths in m, speeds in m/s."""
+
+    cycle: int
+    start_s: float
+    period_s: float                   # to the next cycle's start (NaN for the last)
+    depth_m: np.ndarray               # bins crossed by both fronts, top to bottom
+    flow_time_s: np.ndarray           # T_f per bin
+    flow_time_top_s: float            # mean over the upper quarter of those bins
+    flow_time_bottom_s: float         # mean over the lower quarter
+    decompaction_m_s: float
+    decompaction_ci_m_s: tuple
+    blockage_m_s: float
+    blockage_ci_m_s: tuple
+
+    def to_mapping(self) -> dict:
+        out = dataclasses.asdict(self)
+        out["depth_m"] = self.depth_m.tolist()
+        out["flow_time_s"] = self.flow_time_s.tolist()
+        out["decompaction_ci_m_s"] = list(self.decompaction_ci_m_s)
+        out["blockage_ci_m_s"] = list(self.blockage_ci_m_s)
+        return out
+
+
+def cycle_table(fronts: FrontAnalysis) -> list[CycleRow]:
+    """One :class:`CycleRow` per cycle with a decompaction front (module docstring)."""
+    blockage = {b.cycle: b for b in fronts.blockage}
+    starts = [float(np.nanmin(d.time_s)) for d in fronts.decompaction]
+    rows = []
+    nan_ci = (math.nan, math.nan)
+    for i, on in enumerate(fronts.decompaction):
+        off = blockage.get(on.cycle)
+        period = starts[i + 1] - starts[i] if i + 1 < len(starts) else math.nan
+        depth = np.zeros(0)
+        tf = np.zeros(0)
+        if off is not None:
+            depth, i_on, i_off = np.intersect1d(on.z_m, off.z_m, return_indices=True)
+            tf = off.time_s[i_off] - on.time_s[i_on]
+        k = max(1, depth.size // 4)
+        rows.append(CycleRow(
+            cycle=int(on.cycle), start_s=starts[i], period_s=float(period),
+            depth_m=depth, flow_time_s=tf,
+            flow_time_top_s=float(np.mean(tf[:k])) if tf.size else math.nan,
+            flow_time_bottom_s=float(np.mean(tf[-k:])) if tf.size else math.nan,
+            decompaction_m_s=float(on.speed_m_s), decompaction_ci_m_s=tuple(on.speed_ci_m_s),
+            blockage_m_s=float(off.speed_m_s) if off is not None else math.nan,
+            blockage_ci_m_s=tuple(off.speed_ci_m_s) if off is not None else nan_ci))
+    return rows
+
+
+def forcing_period_s(summary) -> float:
+    """The outlet forcing's period from a run's summary.json (NaN when the run is not forced
+    or the waveform has no period)."""
+    try:
+        params = summary["air"]["params"]
+    except (KeyError, TypeError):
+        return math.nan
+    if params.get("outlet_forcing", "none") == "none" or params.get("outlet_period_s") is None:
+        return math.nan
+    return float(params["outlet_period_s"])
