@@ -595,3 +595,976 @@ def j_stability(fields: Fields, strides=(1, 2, 4), bin_factors=(1, 2),
                            n_samples=0, error=str(err))
             rows.append(row)
     return rows
+
+
+# ============================================================================ release phases
+# The Lagrangian, phase-aware estimator (module docstring, "Release phases").
+
+@dataclasses.dataclass(frozen=True)
+class ReleaseSettings:
+    """Settings of the release-phase estimator on Lagrangian slabs (module docstring).
+
+    Attributes
+    ----------
+    window_samples : int
+        Savitzky–Golay window (odd, samples) for v, a = dv/dt, depths and drive.
+    guard_samples : int
+        Samples dropped before a phase's end beyond half a window (the smoothed a there
+        already sees the regime that ended it).
+    rest_sigma : float
+        A slab moves when its smoothed speed exceeds ``rest_sigma`` × the rest noise.
+    stop_fraction : float
+        The speed has stopped growing when a falls below this fraction of its peak so far.
+    takeover_samples : int or None
+        Consecutive samples with X rising while a falls that mark the outlet taking over
+        (None → half a window + 1).
+    min_phase_samples : int
+        Shortest phase kept (samples).
+    reference : {"cycle", "tag"}
+        Rest spacing H_ref from the rest just before each release, or from the rest before the
+        first one.
+    reference_samples : int
+        Rest samples averaged for H_ref.
+    drive : {"force", "gradient"}
+        g_eff from the exact air force on the slab's beads, or from ∂p/∂z at the centroid.
+    interval : {"studentized", "percentile"}
+        Bootstrap interval over release events.
+    """
+
+    window_samples: int = 7
+    guard_samples: int = 2
+    rest_sigma: float = 5.0
+    stop_fraction: float = 0.2
+    takeover_samples: int | None = None
+    min_phase_samples: int = 5
+    reference: str = "cycle"
+    reference_samples: int = 10
+    drive: str = "force"
+    interval: str = "studentized"
+    n_bootstrap: int = 2000
+    confidence: float = 0.95
+    seed: int = 0
+
+    def __post_init__(self):
+        require_range("window_samples", self.window_samples, 5, 10_001)
+        if self.window_samples % 2 == 0:
+            raise ParameterError("window_samples", self.window_samples, "an odd integer ≥ 5")
+        require_range("guard_samples", self.guard_samples, 0, 10_000)
+        require_range("rest_sigma", self.rest_sigma, 1.0, 100.0)
+        require_range("stop_fraction", self.stop_fraction, 0.0, 0.9)
+        if self.takeover_samples is not None:
+            require_range("takeover_samples", self.takeover_samples, 2, 10_000)
+        require_range("min_phase_samples", self.min_phase_samples, 3, 10_000)
+        require_choice("reference", self.reference, ("cycle", "tag"))
+        require_range("reference_samples", self.reference_samples, 1, 100_000)
+        require_choice("drive", self.drive, ("force", "gradient"))
+        require_choice("interval", self.interval, ("studentized", "percentile"))
+        require_range("n_bootstrap", self.n_bootstrap, 100, 1_000_000)
+        require_range("confidence", self.confidence, 0.5, 1.0, hi_open=True)
+
+    @property
+    def guard(self) -> int:
+        return self.window_samples // 2 + self.guard_samples
+
+    @property
+    def takeover(self) -> int:
+        return self.takeover_samples or self.window_samples // 2 + 1
+
+
+def _mapping(obj):
+    """A frozen result as JSON types (arrays → lists, NaN → None), nested results included."""
+    from continuum.files import jsonable
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        return {f.name: _mapping(getattr(obj, f.name)) for f in dataclasses.fields(obj)
+                if not f.name.startswith("_")}
+    if isinstance(obj, (list, tuple)):
+        return [_mapping(v) for v in obj]
+    if isinstance(obj, dict):
+        return {str(k): _mapping(v) for k, v in obj.items()}
+    return jsonable(obj)
+
+
+@dataclasses.dataclass(frozen=True)
+class ReleaseSamples:
+    """The samples of every release phase of one or several runs, flat arrays (n,).
+
+    ``event`` numbers the release events (run × cycle) 0..n_events−1; ``event_run`` and
+    ``event_cycle`` (n_events,) say which; ``phase`` numbers the (event, slab) phases.
+    Units: a, g_eff, X in m/s², v in m/s, t in s; deficit and progress dimensionless
+    (progress = time since the phase's start over its length).
+    """
+
+    acceleration_m_s2: np.ndarray
+    deficit: np.ndarray
+    drive_m_s2: np.ndarray
+    velocity_m_s: np.ndarray
+    time_s: np.ndarray
+    progress: np.ndarray
+    slab: np.ndarray
+    event: np.ndarray
+    phase: np.ndarray
+    event_run: np.ndarray
+    event_cycle: np.ndarray
+    phase_end_reason: tuple = ()     # per phase: why it ended (module docstring)
+    runs: tuple = ()                 # sources
+
+    @property
+    def regressor_m_s2(self) -> np.ndarray:
+        """X = (c_max − c) g_eff."""
+        return self.deficit * self.drive_m_s2
+
+    @property
+    def n(self) -> int:
+        return int(self.acceleration_m_s2.size)
+
+    @property
+    def n_events(self) -> int:
+        return int(self.event_run.size)
+
+    def select(self, keep_events) -> "ReleaseSamples":
+        """The samples of the given events (renumbered 0..)."""
+        keep_events = np.asarray(keep_events, dtype=int)
+        remap = np.full(self.n_events, -1)
+        remap[keep_events] = np.arange(keep_events.size)
+        m = remap[self.event] >= 0
+        phases, new_phase = np.unique(self.phase[m], return_inverse=True)
+        reasons = tuple(self.phase_end_reason[p] for p in phases) if self.phase_end_reason \
+            else ()
+        return dataclasses.replace(
+            self, acceleration_m_s2=self.acceleration_m_s2[m], deficit=self.deficit[m],
+            drive_m_s2=self.drive_m_s2[m], velocity_m_s=self.velocity_m_s[m],
+            time_s=self.time_s[m], progress=self.progress[m], slab=self.slab[m],
+            event=remap[self.event[m]], phase=new_phase, event_run=self.event_run[keep_events],
+            event_cycle=self.event_cycle[keep_events], phase_end_reason=reasons)
+
+    @staticmethod
+    def concatenate(parts) -> "ReleaseSamples":
+        """Pool several runs' samples (events and phases renumbered, runs indexed in order)."""
+        parts = list(parts)
+        if not parts:
+            raise ParameterError("runs", 0, "at least one run with release phases")
+        ev_off = ph_off = 0
+        cols = {k: [] for k in ("acceleration_m_s2", "deficit", "drive_m_s2", "velocity_m_s",
+                                "time_s", "progress", "slab", "event", "phase")}
+        ev_run, ev_cycle, reasons, runs = [], [], [], []
+        for r, p in enumerate(parts):
+            for k in cols:
+                x = getattr(p, k)
+                cols[k].append(x + ev_off if k == "event" else x + ph_off if k == "phase" else x)
+            ev_run.append(np.full(p.n_events, r))
+            ev_cycle.append(p.event_cycle)
+            reasons.extend(p.phase_end_reason)
+            runs.extend(p.runs or ("",))
+            ev_off += p.n_events
+            ph_off += int(p.phase.max()) + 1 if p.n else 0
+        return ReleaseSamples(**{k: np.concatenate(v) for k, v in cols.items()},
+                              event_run=np.concatenate(ev_run),
+                              event_cycle=np.concatenate(ev_cycle),
+                              phase_end_reason=tuple(reasons), runs=tuple(runs))
+
+
+def _uniform_slabs(slabs):
+    """Slabs on a uniform time grid (median interval; linear interpolation, as
+    :func:`resample_uniform` for fields)."""
+    t = slabs.time_s
+    dt = np.diff(t)
+    if np.allclose(dt, dt.mean(), rtol=1e-3, atol=0.0):
+        return slabs
+    step = float(np.median(dt))
+    grid = t[0] + step * np.arange(int(np.floor((t[-1] - t[0]) / step)) + 1)
+    k = np.clip(np.searchsorted(t, grid, side="right") - 1, 0, t.size - 2)
+    w = (grid - t[k]) / (t[k + 1] - t[k])
+
+    def lin(x):
+        ww = w.reshape((-1,) + (1,) * (x.ndim - 1))
+        return (1.0 - ww) * x[k] + ww * x[k + 1]
+
+    return slabs.replace(time_s=grid, depth_m=lin(slabs.depth_m),
+                         velocity_m_s=lin(slabs.velocity_m_s), air_force_n=lin(slabs.air_force_n),
+                         pressure_gradient_pa_m=lin(slabs.pressure_gradient_pa_m),
+                         count=np.minimum(slabs.count[k], slabs.count[k + 1]),
+                         outlet_pressure_pa=lin(slabs.outlet_pressure_pa))
+
+
+def _runs_of(flag):
+    """(start, stop) of the runs of True in a 1-D bool array."""
+    f = np.concatenate([[False], flag, [False]]).astype(np.int8)
+    d = np.diff(f)
+    return list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1)))
+
+
+@dataclasses.dataclass(frozen=True)
+class _Terms:
+    v: np.ndarray          # (nt, ns) smoothed velocity
+    a: np.ndarray          # (nt, ns) dv/dt
+    d: np.ndarray          # (nt, ns) deficit (NaN outside cycles)
+    g: np.ndarray          # (nt, ns) drive
+    usable: np.ndarray     # (nt, ns) slab and its neighbours valid, stencils inside
+    cycles: tuple          # ((ref0, ref1, m0, m1), ...) sample indices
+    sigma_v: float
+    sigma_a: float
+    v_on: float
+
+
+def _slab_terms(slabs, settings: ReleaseSettings, window: int | None = None,
+                cycles=None, rest=None) -> _Terms:
+    """Smoothed kinematics, the per-cycle Lagrangian deficit and the drive (module docstring)."""
+    from .slabs import centroid_spacing, drive_m_s2
+    w = window or settings.window_samples
+    h = w // 2
+    if slabs.nt < w + 2:
+        raise ParameterError("window_samples", w, f"fewer than the {slabs.nt} samples minus 2")
+    dt = slabs.sample_interval_s
+    sg = sp_signal.savgol_filter
+    v_s = sg(slabs.velocity_m_s, w, 2, axis=0, mode="interp")
+    a = sg(slabs.velocity_m_s, w, 2, deriv=1, delta=dt, axis=0, mode="interp")
+    z_s = sg(slabs.depth_m, w, 2, axis=0, mode="interp")
+    H = centroid_spacing(z_s)
+    valid = slabs.valid()
+    # a slab is usable while it and both neighbours hold their beads, h samples inside
+    ok = valid.copy()
+    ok[:, 1:-1] &= valid[:, :-2] & valid[:, 2:]
+    ok[:, [0, -1]] = False
+    ok = _erode_time(ok, h)
+    if rest is None:
+        pre = slabs.time_s < slabs.outlet_open_time_s if math.isfinite(slabs.outlet_open_time_s) \
+            else np.zeros(slabs.nt, dtype=bool)
+        pre[:h] = False
+        if pre.sum() >= 4:
+            rest_v, rest_a = v_s[pre][ok[pre]], a[pre][ok[pre]]
+        else:       # no record before opening: the quietest fifth of the record
+            quiet = np.max(np.where(ok, np.abs(v_s), 0.0), axis=1)
+            sel = quiet <= np.quantile(quiet, 0.2)
+            rest_v, rest_a = v_s[sel][ok[sel]], a[sel][ok[sel]]
+        sigma_v = 1.4826 * float(np.median(np.abs(rest_v - np.median(rest_v)))) if rest_v.size \
+            else 0.0
+        sigma_a = 1.4826 * float(np.median(np.abs(rest_a - np.median(rest_a)))) if rest_a.size \
+            else 0.0
+    else:
+        sigma_v, sigma_a = rest
+    v_on = max(settings.rest_sigma * sigma_v, 1e-7)
+    if cycles is None:
+        moving = np.any(ok & (np.abs(v_s) > v_on), axis=1)
+        spans = _runs_of(moving)
+        merged = []
+        for s0, s1 in spans:               # gaps shorter than a window are one cycle
+            if merged and s0 - merged[-1][1] < w:
+                merged[-1] = (merged[-1][0], s1)
+            else:
+                merged.append((s0, s1))
+        cycles, prev_end = [], 0
+        for m0, m1 in merged:
+            ref1 = m0 - h
+            ref0 = max(prev_end + h, ref1 - settings.reference_samples)
+            if ref1 - ref0 >= 1:
+                cycles.append((int(ref0), int(ref1), int(m0), int(m1)))
+            prev_end = m1
+        cycles = tuple(cycles)
+    d = np.full(H.shape, np.nan)
+    tag_ref = None
+    for i, (r0, r1, m0, m1) in enumerate(cycles):
+        with np.errstate(all="ignore"):
+            ref = np.nanmean(H[r0:r1], axis=0)
+        if settings.reference == "tag":
+            tag_ref = ref if tag_ref is None else tag_ref
+            ref = tag_ref
+        stop = cycles[i + 1][0] if i + 1 < len(cycles) else slabs.nt
+        d[r1:stop] = slabs.reference_fraction[None, :] * (1.0 - ref[None, :] / H[r1:stop])
+    if settings.drive == "force":
+        g = drive_m_s2(slabs, source="force")
+    else:
+        c = slabs.reference_fraction[None, :] - np.nan_to_num(d)
+        g = drive_m_s2(slabs, particle_fraction=c, source="gradient")
+    g = sg(g, w, 2, axis=0, mode="interp")
+    return _Terms(v=v_s, a=a, d=d, g=g, usable=ok, cycles=cycles, sigma_v=sigma_v,
+                  sigma_a=sigma_a, v_on=v_on)
+
+
+def _erode_time(mask, n):
+    """``mask`` False within n samples of any False in the same column (and of the ends)."""
+    if n <= 0:
+        return mask
+    from scipy import ndimage
+    return ndimage.binary_erosion(mask, structure=np.ones((2 * n + 1, 1), dtype=bool),
+                                  border_value=0)
+
+
+def release_mask(terms: _Terms, settings: ReleaseSettings):
+    """The release phases: (mask (nt, ns), cycle index (nt, ns) or −1, list of phases).
+
+    Each phase is (cycle, slab, start, stop, reason); the rule is the module docstring's.
+    """
+    nt, ns = terms.v.shape
+    mask = np.zeros((nt, ns), dtype=bool)
+    label = np.full((nt, ns), -1)
+    phases = []
+    a_sig = settings.rest_sigma * terms.sigma_a
+    for ci, (r0, r1, m0, m1) in enumerate(terms.cycles):
+        end = min(nt, m1 + settings.window_samples // 2)
+        for k in range(1, ns - 1):
+            v = terms.v[r1:end, k]
+            a = terms.a[r1:end, k]
+            X = terms.d[r1:end, k] * terms.g[r1:end, k]
+            ok = terms.usable[r1:end, k] & np.isfinite(X)
+            on = np.flatnonzero((v > terms.v_on) & ok)
+            if on.size == 0:
+                continue
+            s0 = int(on[0])
+            if not ok[s0]:
+                continue
+            peak = np.maximum.accumulate(a[s0:])
+            stalled = (a[s0:] < settings.stop_fraction * peak) & (peak > a_sig)
+            rising_x = np.diff(X[s0:]) > 0
+            falling_a = np.diff(a[s0:]) < 0
+            both = np.concatenate([[False], rising_x & falling_a])
+            m = settings.takeover
+            takeover = np.zeros_like(both)
+            for s, e in _runs_of(both):
+                if e - s >= m:
+                    takeover[s] = True
+            left = ~ok[s0:]
+            reasons = (("speed stopped growing", stalled), ("outlet took over", takeover),
+                       ("slab left the tube", left))
+            first, reason = len(v) - s0, "cycle ended"
+            for name, flag in reasons:
+                idx = np.flatnonzero(flag)
+                if idx.size and idx[0] < first:
+                    first, reason = int(idx[0]), name
+            stop = s0 + first - settings.guard
+            if stop - s0 < settings.min_phase_samples:
+                continue
+            if np.max(a[s0:stop]) <= a_sig:
+                continue
+            mask[r1 + s0:r1 + stop, k] = True
+            label[r1 + s0:r1 + stop, k] = ci
+            phases.append((ci, k, r1 + s0, r1 + stop, reason))
+    return mask, label, phases
+
+
+def _samples_from(terms: _Terms, slabs, phases, run: int = 0, source: str = "",
+                  moving_only: bool = False) -> ReleaseSamples:
+    t = slabs.time_s
+    cols = {k: [] for k in ("a", "d", "g", "v", "t", "p", "slab", "event", "phase")}
+    cycles_used = sorted({p[0] for p in phases})
+    ev_of = {c: i for i, c in enumerate(cycles_used)}
+    for j, (ci, k, s0, s1, _) in enumerate(phases):
+        sl = slice(s0, s1)
+        n = s1 - s0
+        cols["a"].append(terms.a[sl, k])
+        cols["d"].append(terms.d[sl, k])
+        cols["g"].append(terms.g[sl, k])
+        cols["v"].append(terms.v[sl, k])
+        cols["t"].append(t[sl])
+        cols["p"].append(np.arange(n) / max(n - 1, 1))
+        cols["slab"].append(np.full(n, k))
+        cols["event"].append(np.full(n, ev_of[ci]))
+        cols["phase"].append(np.full(n, j))
+    cat = {k: (np.concatenate(v) if v else np.zeros(0)) for k, v in cols.items()}
+    return ReleaseSamples(acceleration_m_s2=cat["a"], deficit=cat["d"], drive_m_s2=cat["g"],
+                          velocity_m_s=cat["v"], time_s=cat["t"], progress=cat["p"],
+                          slab=cat["slab"].astype(int), event=cat["event"].astype(int),
+                          phase=cat["phase"].astype(int),
+                          event_run=np.full(len(cycles_used), run),
+                          event_cycle=np.asarray(cycles_used, dtype=int),
+                          phase_end_reason=tuple(p[4] for p in phases), runs=(source,))
+
+
+def release_samples(slabs, settings: ReleaseSettings = ReleaseSettings(), run: int = 0,
+                    window: int | None = None) -> ReleaseSamples:
+    """The release-phase samples of one run's slabs (module docstring, "Release phases").
+
+    Parameters
+    ----------
+    slabs : Slabs
+    settings : ReleaseSettings
+    run : int
+        Run index stored with the events.
+    window : int, optional
+        Smoothing window (samples) for the values, keeping the phases detected with
+        ``settings.window_samples`` (the smoothing-bias estimate uses it).
+    """
+    slabs = _uniform_slabs(slabs)
+    terms = _slab_terms(slabs, settings)
+    _, _, phases = release_mask(terms, settings)
+    if window is not None and window != settings.window_samples:
+        terms = _slab_terms(slabs, settings, window=window, cycles=terms.cycles,
+                            rest=(terms.sigma_v, terms.sigma_a))
+    return _samples_from(terms, slabs, phases, run=run, source=slabs.source)
+
+
+def moving_samples(slabs, settings: ReleaseSettings = ReleaseSettings(),
+                   run: int = 0) -> ReleaseSamples:
+    """Every sample at which a usable slab moves, in every cycle: the phase-blind pooling
+    (what a regression over all flowing samples does), for comparison with
+    :func:`release_samples`. Each (cycle, slab) is one "phase"."""
+    slabs = _uniform_slabs(slabs)
+    terms = _slab_terms(slabs, settings)
+    phases = []
+    for ci, (r0, r1, m0, m1) in enumerate(terms.cycles):
+        end = min(slabs.nt, m1 + settings.window_samples // 2)
+        for k in range(1, slabs.ns - 1):
+            sel = terms.usable[r1:end, k] & (np.abs(terms.v[r1:end, k]) > terms.v_on) \
+                & np.isfinite(terms.d[r1:end, k])
+            idx = np.flatnonzero(sel)
+            if idx.size >= 3:
+                phases.append((ci, k, r1 + int(idx[0]), r1 + int(idx[-1]) + 1, "moving"))
+    samples = _samples_from(terms, slabs, phases, run=run, source=slabs.source)
+    keep = np.abs(samples.velocity_m_s) > terms.v_on
+    return dataclasses.replace(samples, **{k: getattr(samples, k)[keep] for k in (
+        "acceleration_m_s2", "deficit", "drive_m_s2", "velocity_m_s", "time_s", "progress",
+        "slab", "event", "phase")})
+
+
+# ---------------------------------------------------------------------------- fits
+@dataclasses.dataclass(frozen=True)
+class ConsistencyTest:
+    """χ² of estimates against their pooled value: Σ ((J_i − J)/σ_i)², dof, p-value."""
+
+    statistic: float
+    dof: int
+    p_value: float
+
+    def to_mapping(self) -> dict:
+        return _mapping(self)
+
+
+@dataclasses.dataclass(frozen=True)
+class GroupEstimate:
+    """J of one group of samples (a run, an event, a bin) with its standard error."""
+
+    label: str
+    j_closure: float
+    j_se: float
+    n_samples: int
+    n_clusters: int
+    mean_drive_m_s2: float = math.nan       # X²-weighted means over the group's samples
+    mean_velocity_m_s: float = math.nan
+    mean_deficit: float = math.nan
+    run: int = -1
+    cycle: int = -1
+
+    def to_mapping(self) -> dict:
+        return _mapping(self)
+
+
+@dataclasses.dataclass(frozen=True)
+class Dependence:
+    """J in quantile bins of one variable: does J depend on it? (module docstring)."""
+
+    variable: str
+    bin_centres: tuple
+    bins: tuple                    # GroupEstimate per bin
+    constancy: ConsistencyTest     # χ² of the bins' J against the pooled J
+    slope_per_unit: float          # weighted slope dJ/d(variable)
+    slope_se: float
+    relative_change: float         # slope × (range of centres) / J
+
+    def to_mapping(self) -> dict:
+        return _mapping(self)
+
+
+@dataclasses.dataclass(frozen=True)
+class SlabClosureResult:
+    """J from the release phases: linear and monotone fits, intervals, consistency, form."""
+
+    j_closure: float
+    j_se: float                    # cluster-robust (clusters = release events)
+    j_ci: tuple                    # the chosen interval, widened by |smoothing_bias|
+    j_ci_percentile: tuple
+    interval: str
+    confidence: float
+    r2: float                      # linear closure, on the release-phase samples
+    r2_isotonic: float             # free monotone φ(c_max − c), same samples
+    r2_cv_linear: float            # held-out (event folds) R² of each form
+    r2_cv_isotonic: float
+    smoothing_bias: float
+    n_samples: int
+    n_phases: int
+    n_events: int
+    n_runs: int
+    cluster_unit: str              # "event" (run × cycle) or "phase" when events are < 3
+    isotonic_deficit: np.ndarray
+    isotonic_phi: np.ndarray
+    per_run: tuple
+    per_event: tuple
+    runs_test: ConsistencyTest
+    events_test: ConsistencyTest
+    dependence: tuple
+    phase_end_counts: dict
+    samples: ReleaseSamples | None = None
+    settings: ReleaseSettings = ReleaseSettings()
+
+    def to_mapping(self) -> dict:
+        """JSON types; the samples and the full isotonic curve are left out (the curve is
+        given at ≤ 200 points)."""
+        out = {f.name: _mapping(getattr(self, f.name)) for f in dataclasses.fields(self)
+               if f.name not in ("samples", "isotonic_deficit", "isotonic_phi")}
+        step = max(1, self.isotonic_deficit.size // 200)
+        out["isotonic_deficit"] = _mapping(self.isotonic_deficit[::step])
+        out["isotonic_phi"] = _mapping(self.isotonic_phi[::step])
+        return out
+
+
+def _group_sums(samples: ReleaseSamples, key):
+    """Σ a X and Σ X² per value of ``key`` (n,) int array, as arrays over 0..max(key)."""
+    X = samples.regressor_m_s2
+    n = int(key.max()) + 1 if key.size else 0
+    return (np.bincount(key, weights=samples.acceleration_m_s2 * X, minlength=n),
+            np.bincount(key, weights=X * X, minlength=n))
+
+
+def _ratio_se(num, den):
+    """Ratio estimate Σnum/Σden and its cluster-robust standard error (n/(n−1) corrected)."""
+    keep = den > 0
+    num, den = num[keep], den[keep]
+    n = num.size
+    if n == 0 or den.sum() <= 0:
+        return math.nan, math.nan, 0
+    j = float(num.sum() / den.sum())
+    if n < 2:
+        return j, math.nan, n
+    var = n / (n - 1) * float(np.sum((num - j * den) ** 2)) / float(den.sum()) ** 2
+    return j, math.sqrt(var), n
+
+
+def _chi2(values, ses, pooled) -> ConsistencyTest:
+    from scipy import stats
+    v, s = np.asarray(values, float), np.asarray(ses, float)
+    ok = np.isfinite(v) & np.isfinite(s) & (s > 0)
+    if ok.sum() < 2:
+        return ConsistencyTest(math.nan, 0, math.nan)
+    stat = float(np.sum(((v[ok] - pooled) / s[ok]) ** 2))
+    dof = int(ok.sum() - 1)
+    return ConsistencyTest(stat, dof, float(stats.chi2.sf(stat, dof)))
+
+
+def _bootstrap(num, den, settings: ReleaseSettings):
+    """Cluster bootstrap of J = Σnum/Σden: (studentized CI, percentile CI)."""
+    j, se, n = _ratio_se(num, den)
+    if n < 3 or not math.isfinite(se):
+        return (math.nan, math.nan), (math.nan, math.nan)
+    keep = den > 0
+    num, den = num[keep], den[keep]
+    rng = np.random.default_rng(settings.seed)
+    alpha = 1.0 - settings.confidence
+    js, ts = [], []
+    for r0 in range(0, settings.n_bootstrap, 500):
+        b = min(500, settings.n_bootstrap - r0)
+        pick = rng.integers(0, n, size=(b, n))
+        N, D = num[pick], den[pick]
+        jb = N.sum(axis=1) / D.sum(axis=1)
+        res = np.sum((N - jb[:, None] * D) ** 2, axis=1)
+        seb = np.sqrt(n / (n - 1) * res) / D.sum(axis=1)
+        js.append(jb)
+        ts.append(np.where(seb > 0, (jb - j) / np.where(seb > 0, seb, 1.0), 0.0))
+    js, ts = np.concatenate(js), np.concatenate(ts)
+    pct = (float(np.quantile(js, alpha / 2)), float(np.quantile(js, 1 - alpha / 2)))
+    stud = (j - float(np.quantile(ts, 1 - alpha / 2)) * se,
+            j - float(np.quantile(ts, alpha / 2)) * se)
+    return stud, pct
+
+
+def _weighted_means(samples: ReleaseSamples, sel):
+    X2 = samples.regressor_m_s2[sel] ** 2
+    if X2.sum() <= 0:
+        return math.nan, math.nan, math.nan
+    return (float(np.average(samples.drive_m_s2[sel], weights=X2)),
+            float(np.average(samples.velocity_m_s[sel], weights=X2)),
+            float(np.average(samples.deficit[sel], weights=X2)))
+
+
+def _group_estimate(samples, sel, label, cluster_key, errors=None, **kw) -> GroupEstimate:
+    """J of the samples ``sel`` with clusters ``cluster_key``; ``errors`` (see
+    :func:`_error_model`) adds the floor and the smoothing bias to its standard error."""
+    key = cluster_key[sel]
+    X = samples.regressor_m_s2[sel]
+    a = samples.acceleration_m_s2[sel]
+    u, inv = np.unique(key, return_inverse=True)
+    num = np.bincount(inv, weights=a * X, minlength=u.size)
+    den = np.bincount(inv, weights=X * X, minlength=u.size)
+    j, se, n = _ratio_se(num, den)
+    if errors is not None:
+        se = errors(sel, j, se, n, float(den.sum()))
+    g, v, d = _weighted_means(samples, sel)
+    return GroupEstimate(label=label, j_closure=j, j_se=se, n_samples=int(sel.sum()),
+                         n_clusters=int(n), mean_drive_m_s2=g, mean_velocity_m_s=v,
+                         mean_deficit=d, **kw)
+
+
+def _error_model(samples: ReleaseSamples, alt: ReleaseSamples | None, factor: float):
+    """Standard error of a group's J, robust to few clusters and including smoothing bias.
+
+    Three parts, combined as max(cluster SE, floor) ⊕ |b|:
+    the cluster-robust SE from the group's own clusters (unreliable with few: fewer than 4
+    → ignored); a floor from the whole record's within-event noise, SE_phase √(D/D_g) (a
+    group with a share D_g/D of Σ X² cannot be more precise than that share of the data, if
+    its noise is like the rest); and the group's own Savitzky–Golay bias b_g =
+    (J_g − J'_g) × ``factor`` from the samples ``alt`` smoothed with the narrower window.
+    """
+    num, den = _group_sums(samples, samples.phase)
+    _, se_phase, _ = _ratio_se(num, den)
+    D = float(den.sum())
+
+    def errors(sel, j, se, n, d_g):
+        parts = []
+        if n >= 4 and math.isfinite(se):
+            parts.append(se)
+        if d_g > 0 and math.isfinite(se_phase):
+            parts.append(se_phase * math.sqrt(D / d_g))
+        base = max(parts) if parts else math.nan
+        if alt is not None and math.isfinite(j):
+            Xa = alt.regressor_m_s2[sel]
+            dd = float(np.dot(Xa, Xa))
+            if dd > 0:
+                b = (j - float(np.dot(alt.acceleration_m_s2[sel], Xa)) / dd) * factor
+                base = math.hypot(base, b)
+        return base
+
+    return errors
+
+
+def isotonic_closure(deficit, drive, acceleration):
+    """Free monotone closure a ≈ φ(c_max − c) g_eff: (sorted deficit, φ, R²).
+
+    Minimising Σ (a − φ(d) g)² over non-decreasing φ is a weighted isotonic regression of
+    a/g on d with weights g² (``scipy.optimize.isotonic_regression``); samples with g ≈ 0
+    carry no weight and are left out.
+    """
+    from scipy.optimize import isotonic_regression as _iso
+    d, g, a = (np.asarray(x, float) for x in (deficit, drive, acceleration))
+    keep = np.abs(g) > 1e-9 * max(1.0, float(np.max(np.abs(g))) if g.size else 1.0)
+    d, g, a = d[keep], g[keep], a[keep]
+    if d.size < 3:
+        return d, np.zeros_like(d), math.nan
+    order = np.argsort(d, kind="mergesort")
+    phi = _iso((a / g)[order], weights=(g * g)[order], increasing=True).x
+    sst = float(np.sum((a - a.mean()) ** 2))
+    r2 = 1.0 - float(np.sum((a[order] - phi * g[order]) ** 2)) / sst if sst > 0 else math.nan
+    return d[order], phi, r2
+
+
+def _cv_r2(samples: ReleaseSamples, n_folds: int = 10):
+    """Held-out R² of the linear and the monotone closure, folds of whole events."""
+    ne = samples.n_events
+    if ne < 3:
+        return math.nan, math.nan
+    fold = np.arange(ne) % min(n_folds, ne)
+    rng = np.random.default_rng(12345)
+    fold = rng.permutation(fold)[samples.event]
+    a, X, d, g = (samples.acceleration_m_s2, samples.regressor_m_s2, samples.deficit,
+                  samples.drive_m_s2)
+    pred_l = np.empty_like(a)
+    pred_i = np.empty_like(a)
+    for f in np.unique(fold):
+        tr, te = fold != f, fold == f
+        j = np.dot(a[tr], X[tr]) / np.dot(X[tr], X[tr])
+        pred_l[te] = j * X[te]
+        ds, phi, _ = isotonic_closure(d[tr], g[tr], a[tr])
+        pred_i[te] = (np.interp(d[te], ds, phi) if ds.size else 0.0) * g[te]
+    sst = float(np.sum((a - a.mean()) ** 2))
+    return (1.0 - float(np.sum((a - pred_l) ** 2)) / sst,
+            1.0 - float(np.sum((a - pred_i) ** 2)) / sst)
+
+
+def j_dependence(samples: ReleaseSamples, variable: str, n_bins: int = 5,
+                 pooled: float | None = None, errors=None) -> Dependence:
+    """J in ``n_bins`` quantile bins of ``variable`` ("drive", "velocity", "deficit",
+    "progress"), clusters = events; χ² of constancy and a weighted linear trend."""
+    values = {"drive": samples.drive_m_s2, "velocity": samples.velocity_m_s,
+              "deficit": samples.deficit, "progress": samples.progress}
+    if variable not in values:
+        raise ParameterError("variable", variable, f"one of {', '.join(values)}")
+    x = values[variable]
+    if pooled is None:
+        num, den = _group_sums(samples, samples.event)
+        pooled = _ratio_se(num, den)[0]
+    edges = np.quantile(x, np.linspace(0, 1, n_bins + 1)) if x.size else np.zeros(n_bins + 1)
+    which = np.clip(np.searchsorted(edges, x, side="right") - 1, 0, n_bins - 1)
+    bins, centres = [], []
+    for b in range(n_bins):
+        sel = which == b
+        if sel.sum() < 3:
+            continue
+        centres.append(float(np.median(x[sel])))
+        bins.append(_group_estimate(samples, sel, f"{variable} bin {b}", samples.event,
+                                    errors=errors))
+    js = np.array([b.j_closure for b in bins])
+    ses = np.array([b.j_se for b in bins])
+    c = np.array(centres)
+    ok = np.isfinite(js) & np.isfinite(ses) & (ses > 0)
+    slope = slope_se = rel = math.nan
+    if ok.sum() >= 3:
+        w = 1.0 / ses[ok] ** 2
+        cm = np.average(c[ok], weights=w)
+        sxx = float(np.sum(w * (c[ok] - cm) ** 2))
+        if sxx > 0:
+            slope = float(np.sum(w * (c[ok] - cm) * js[ok]) / sxx)
+            slope_se = float(1.0 / math.sqrt(sxx))
+            rel = slope * float(c[ok].max() - c[ok].min()) / pooled if pooled else math.nan
+    return Dependence(variable=variable, bin_centres=tuple(centres), bins=tuple(bins),
+                      constancy=_chi2(js, ses, pooled), slope_per_unit=slope,
+                      slope_se=slope_se, relative_change=rel)
+
+
+def fit_release(samples: ReleaseSamples, settings: ReleaseSettings = ReleaseSettings(),
+                smoothing_bias: float = 0.0, keep_samples: bool = True,
+                alt: ReleaseSamples | None = None, bias_factor: float = 0.0
+                ) -> SlabClosureResult:
+    """Linear J (through the origin) and the free monotone fit on release-phase samples.
+
+    Intervals resample whole release events (run × cycle): within an event the slabs share a
+    rest reference, a drive history and correlated noise, so events — not samples — are the
+    independent units. With fewer than 3 events the (event, slab) phases are the clusters.
+    ``alt`` (the same samples smoothed with a narrower window) and ``bias_factor``
+    (w²/(w² − w'²)) give each group's smoothing bias (:func:`_error_model`).
+    """
+    if samples.n < 10:
+        raise ParameterError("samples", f"{samples.n} release-phase samples",
+                             "at least 10 (did the slabs move, and from rest?)")
+    a, X = samples.acceleration_m_s2, samples.regressor_m_s2
+    cluster_unit = "event" if samples.n_events >= 3 else "phase"
+    key = samples.event if cluster_unit == "event" else samples.phase
+    num, den = _group_sums(samples, key)
+    J, se, _ = _ratio_se(num, den)
+    stud, pct = _bootstrap(num, den, settings)
+    ci0 = stud if settings.interval == "studentized" else pct
+    b = abs(smoothing_bias) if math.isfinite(smoothing_bias) else 0.0
+    ci = (ci0[0] - b, ci0[1] + b)
+    sst = float(np.sum((a - a.mean()) ** 2))
+    r2 = 1.0 - float(np.sum((a - J * X) ** 2)) / sst if sst > 0 else math.nan
+    ds, phi, r2_iso = isotonic_closure(samples.deficit, samples.drive_m_s2, a)
+    cv_l, cv_i = _cv_r2(samples)
+    errors = _error_model(samples, alt, bias_factor)
+    runs = np.unique(samples.event_run)
+    run_of_sample = samples.event_run[samples.event]
+    per_run = []
+    for r in runs:
+        sel = run_of_sample == r
+        n_ev = len(np.unique(samples.event[sel]))
+        label = samples.runs[r] if r < len(samples.runs) and samples.runs[r] else f"run {r}"
+        per_run.append(_group_estimate(samples, sel, label,
+                                       samples.event if n_ev >= 3 else samples.phase,
+                                       errors=errors, run=int(r)))
+    per_event = []
+    for e in range(samples.n_events):
+        sel = samples.event == e
+        if not sel.any():
+            continue
+        per_event.append(_group_estimate(samples, sel, f"run {samples.event_run[e]} cycle "
+                                         f"{samples.event_cycle[e]}", samples.phase,
+                                         errors=errors, run=int(samples.event_run[e]),
+                                         cycle=int(samples.event_cycle[e])))
+    runs_test = _chi2([p.j_closure for p in per_run], [p.j_se for p in per_run], J)
+    events_test = _chi2([p.j_closure for p in per_event], [p.j_se for p in per_event], J)
+    dependence = tuple(j_dependence(samples, v, pooled=J, errors=errors)
+                       for v in ("drive", "velocity", "deficit", "progress"))
+    counts = {}
+    for reason in samples.phase_end_reason:
+        counts[reason] = counts.get(reason, 0) + 1
+    return SlabClosureResult(
+        j_closure=J, j_se=se, j_ci=ci, j_ci_percentile=pct, interval=settings.interval,
+        confidence=settings.confidence, r2=r2, r2_isotonic=r2_iso, r2_cv_linear=cv_l,
+        r2_cv_isotonic=cv_i, smoothing_bias=float(smoothing_bias), n_samples=samples.n,
+        n_phases=int(np.unique(samples.phase).size), n_events=samples.n_events,
+        n_runs=int(runs.size), cluster_unit=cluster_unit, isotonic_deficit=ds,
+        isotonic_phi=phi, per_run=tuple(per_run), per_event=tuple(per_event),
+        runs_test=runs_test, events_test=events_test, dependence=dependence,
+        phase_end_counts=counts, samples=samples if keep_samples else None, settings=settings)
+
+
+def _as_slabs_list(runs):
+    from .slabs import Slabs, load_slabs
+    if isinstance(runs, (Slabs, str)) or hasattr(runs, "__fspath__"):
+        runs = [runs]
+    return [r if isinstance(r, Slabs) else load_slabs(r) for r in runs]
+
+
+def _pooled_samples(slabs_list, settings, window=None):
+    parts = []
+    for i, s in enumerate(slabs_list):
+        parts.append(release_samples(s, settings, run=i, window=window))
+    return ReleaseSamples.concatenate(parts)
+
+
+def slab_closure(runs, settings: ReleaseSettings = ReleaseSettings(),
+                 keep_samples: bool = True) -> SlabClosureResult:
+    """J from the release phases of one run or several (pooled): :func:`fit_release` on the
+    samples of every run, with the smoothing bias estimated from a window 4 samples
+    narrower on the same phases (Savitzky–Golay bias ∝ window², Richardson-style):
+    b = (J_w − J_w') w²/(w² − w'²), added to the interval on both sides.
+
+    Parameters
+    ----------
+    runs : Slabs, path, or a sequence of them
+        Paths are run directories holding ``slabs.npz`` (or the files).
+    """
+    slabs_list = _as_slabs_list(runs)
+    samples = _pooled_samples(slabs_list, settings)
+    w = settings.window_samples
+    w2 = max(5, w - 4)
+    bias = 0.0
+    if w2 < w and samples.n >= 10:
+        alt = _pooled_samples(slabs_list, settings, window=w2)
+        num, den = _group_sums(alt, alt.event)
+        j_alt = _ratio_se(num, den)[0]
+        num, den = _group_sums(samples, samples.event)
+        j0 = _ratio_se(num, den)[0]
+        factor = w * w / (w * w - w2 * w2)
+        bias = (j0 - j_alt) * factor
+        return fit_release(samples, settings, smoothing_bias=bias, keep_samples=keep_samples,
+                           alt=alt, bias_factor=factor)
+    return fit_release(samples, settings, smoothing_bias=bias, keep_samples=keep_samples)
+
+
+def pooled_slab_regression(runs, settings: ReleaseSettings = ReleaseSettings()
+                           ) -> SlabClosureResult:
+    """The phase-blind regression on the same slabs: every moving sample of every cycle
+    (release, stick-slip, outlet-limited and blockage alike), same fit and intervals — what
+    pooling all flowing samples gives, for comparison with :func:`slab_closure`."""
+    slabs_list = _as_slabs_list(runs)
+    parts = [moving_samples(s, settings, run=i) for i, s in enumerate(slabs_list)]
+    return fit_release(ReleaseSamples.concatenate(parts), settings)
+
+
+# ---------------------------------------------------------------------------- stability
+@dataclasses.dataclass(frozen=True)
+class StabilityRow:
+    """J under one change of the analysis, beside the baseline."""
+
+    change: str
+    j_closure: float
+    j_ci: tuple
+    shift: float             # J − J_baseline
+    within_interval: bool    # |shift| < half-width of the baseline interval
+    n_events: int
+    error: str = ""
+
+    def to_mapping(self) -> dict:
+        return _mapping(self)
+
+
+@dataclasses.dataclass(frozen=True)
+class SlabStability:
+    """J under time stride ×2, slab width ×2 and between two disjoint halves of the events
+    (halves of the runs when there are ≥ 2 runs, else alternate cycles)."""
+
+    baseline_j: float
+    baseline_ci: tuple
+    rows: tuple
+    halves_test: ConsistencyTest
+
+    @property
+    def stable(self) -> bool:
+        return all(r.within_interval for r in self.rows if not r.error)
+
+    def to_mapping(self) -> dict:
+        return {**_mapping(self), "stable": self.stable}
+
+
+def slab_stability(runs, settings: ReleaseSettings = ReleaseSettings(),
+                   baseline: SlabClosureResult | None = None) -> SlabStability:
+    """J recomputed at time stride ×2 (window halved so the smoothing time is kept), slab
+    width ×2 (adjacent slabs merged), and on two disjoint halves of the ensemble."""
+    from .slabs import merge_slabs, subsample_slabs
+    slabs_list = _as_slabs_list(runs)
+    base = baseline or slab_closure(slabs_list, settings, keep_samples=True)
+    half_width = 0.5 * (base.j_ci[1] - base.j_ci[0])
+    rows = []
+
+    def row(change, fn):
+        try:
+            res = fn()
+            shift = res.j_closure - base.j_closure
+            rows.append(StabilityRow(change, res.j_closure, res.j_ci, shift,
+                                     bool(abs(shift) < half_width), res.n_events))
+            return res
+        except (ParameterError, ValueError) as err:
+            rows.append(StabilityRow(change, math.nan, (math.nan, math.nan), math.nan, False,
+                                     0, error=str(err)))
+            return None
+
+    w_half = max(5, (settings.window_samples // 2) | 1)
+    row("time stride ×2", lambda: slab_closure(
+        [subsample_slabs(s, 2) for s in slabs_list],
+        dataclasses.replace(settings, window_samples=w_half,
+                            reference_samples=max(1, settings.reference_samples // 2)),
+        keep_samples=False))
+    row("slab width ×2", lambda: slab_closure([merge_slabs(s, 2) for s in slabs_list],
+                                              settings, keep_samples=False))
+    samples = base.samples if base.samples is not None else _pooled_samples(slabs_list,
+                                                                            settings)
+    if len(slabs_list) >= 2:
+        runs_idx = np.unique(samples.event_run)
+        first = set(runs_idx[: runs_idx.size // 2].tolist())
+        in_a = np.array([r in first for r in samples.event_run])
+        names = ("first half of the runs", "second half of the runs")
+    else:
+        in_a = np.arange(samples.n_events) % 2 == 0
+        names = ("even cycles", "odd cycles")
+    halves = []
+    for name, sel in zip(names, (in_a, ~in_a)):
+        res = row(name, lambda sel=sel: fit_release(samples.select(np.flatnonzero(sel)),
+                                                    settings, keep_samples=False))
+        halves.append(res)
+    test = _chi2([h.j_closure for h in halves if h], [h.j_se for h in halves if h],
+                 base.j_closure) if all(halves) else ConsistencyTest(math.nan, 0, math.nan)
+    return SlabStability(baseline_j=base.j_closure, baseline_ci=base.j_ci, rows=tuple(rows),
+                         halves_test=test)
+
+
+# ---------------------------------------------------------------------------- campaign
+@dataclasses.dataclass(frozen=True)
+class CampaignPoint:
+    """One point of a sweep: its parameter values, runs and pooled J."""
+
+    parameters: dict
+    runs: tuple
+    result: SlabClosureResult | None
+    error: str = ""
+
+    def to_mapping(self) -> dict:
+        return {"parameters": _mapping(self.parameters), "runs": [str(r) for r in self.runs],
+                "result": self.result.to_mapping() if self.result else None,
+                "error": self.error}
+
+
+@dataclasses.dataclass(frozen=True)
+class CampaignClosure:
+    """J at every point of a campaign (each point pools its runs)."""
+
+    points: tuple
+
+    def to_mapping(self) -> dict:
+        return {"points": [p.to_mapping() for p in self.points]}
+
+    def table(self, parameter: str):
+        """(value, J, CI low, CI high) rows of the points that have ``parameter``."""
+        out = []
+        for p in self.points:
+            if parameter in p.parameters and p.result is not None:
+                out.append((p.parameters[parameter], p.result.j_closure, *p.result.j_ci))
+        return out
+
+
+def campaign_closure(points, settings: ReleaseSettings = ReleaseSettings()
+                     ) -> CampaignClosure:
+    """Pool the runs of every campaign point.
+
+    Parameters
+    ----------
+    points : iterable of (mapping, sequence of runs)
+        Parameter values (e.g. ``{"youngs_modulus_pa": 1e7}``) and the run directories (or
+        Slabs) measured at them. A point whose runs cannot be read or have no release
+        phases is kept with its ``error``.
+    """
+    out = []
+    for params, runs in points:
+        runs = tuple(runs)
+        try:
+            res = slab_closure(list(runs), settings, keep_samples=False)
+            out.append(CampaignPoint(dict(params), tuple(getattr(r, "source", r) for r in runs),
+                                     res))
+        except (ParameterError, ValueError) as err:
+            out.append(CampaignPoint(dict(params), tuple(getattr(r, "source", r)
+                                                         for r in runs), None, str(err)))
+    return CampaignClosure(tuple(out))
