@@ -637,8 +637,10 @@ class ReleaseSettings:
     stop_fraction: float = 0.2
     takeover_samples: int | None = None
     min_phase_samples: int = 5
+    backtrack_samples: int | None = None
     reference: str = "cycle"
     reference_samples: int = 10
+    reference_gap_samples: int | None = None
     drive: str = "force"
     interval: str = "studentized"
     n_bootstrap: int = 2000
@@ -652,11 +654,15 @@ class ReleaseSettings:
         require_range("guard_samples", self.guard_samples, 0, 10_000)
         require_range("rest_sigma", self.rest_sigma, 1.0, 100.0)
         require_range("stop_fraction", self.stop_fraction, 0.0, 0.9)
+        if self.backtrack_samples is not None:
+            require_range("backtrack_samples", self.backtrack_samples, 0, 10_000)
         if self.takeover_samples is not None:
             require_range("takeover_samples", self.takeover_samples, 2, 10_000)
         require_range("min_phase_samples", self.min_phase_samples, 3, 10_000)
         require_choice("reference", self.reference, ("cycle", "tag"))
         require_range("reference_samples", self.reference_samples, 1, 100_000)
+        if self.reference_gap_samples is not None:
+            require_range("reference_gap_samples", self.reference_gap_samples, 0, 100_000)
         require_choice("drive", self.drive, ("force", "gradient"))
         require_choice("interval", self.interval, ("studentized", "percentile"))
         require_range("n_bootstrap", self.n_bootstrap, 100, 1_000_000)
@@ -665,6 +671,15 @@ class ReleaseSettings:
     @property
     def guard(self) -> int:
         return self.window_samples // 2 + self.guard_samples
+
+    @property
+    def gap(self) -> int:
+        return 2 * self.window_samples if self.reference_gap_samples is None \
+            else self.reference_gap_samples
+
+    @property
+    def backtrack(self) -> int:
+        return self.window_samples if self.backtrack_samples is None else self.backtrack_samples
 
     @property
     def takeover(self) -> int:
@@ -707,10 +722,16 @@ class ReleaseSamples:
     event_cycle: np.ndarray
     phase_end_reason: tuple = ()     # per phase: why it ended (module docstring)
     runs: tuple = ()                 # sources
+    regressor_noise_var: np.ndarray | None = None   # (n,) variance of X's noise, (m/s²)²
+
+    @property
+    def noise_var(self) -> np.ndarray:
+        return np.zeros(self.n) if self.regressor_noise_var is None \
+            else self.regressor_noise_var
 
     @property
     def regressor_m_s2(self) -> np.ndarray:
-        """X = (c_max − c) g_eff."""
+        """X = (c_max − c) g_eff (NaN-free on release samples)."""
         return self.deficit * self.drive_m_s2
 
     @property
@@ -734,7 +755,7 @@ class ReleaseSamples:
             self, acceleration_m_s2=self.acceleration_m_s2[m], deficit=self.deficit[m],
             drive_m_s2=self.drive_m_s2[m], velocity_m_s=self.velocity_m_s[m],
             time_s=self.time_s[m], progress=self.progress[m], slab=self.slab[m],
-            event=remap[self.event[m]], phase=new_phase, event_run=self.event_run[keep_events],
+            event=remap[self.event[m]], phase=new_phase, regressor_noise_var=self.noise_var[m], event_run=self.event_run[keep_events],
             event_cycle=self.event_cycle[keep_events], phase_end_reason=reasons)
 
     @staticmethod
@@ -746,8 +767,9 @@ class ReleaseSamples:
         ev_off = ph_off = 0
         cols = {k: [] for k in ("acceleration_m_s2", "deficit", "drive_m_s2", "velocity_m_s",
                                 "time_s", "progress", "slab", "event", "phase")}
-        ev_run, ev_cycle, reasons, runs = [], [], [], []
+        ev_run, ev_cycle, reasons, runs, nv = [], [], [], [], []
         for r, p in enumerate(parts):
+            nv.append(p.noise_var)
             for k in cols:
                 x = getattr(p, k)
                 cols[k].append(x + ev_off if k == "event" else x + ph_off if k == "phase" else x)
@@ -760,7 +782,8 @@ class ReleaseSamples:
         return ReleaseSamples(**{k: np.concatenate(v) for k, v in cols.items()},
                               event_run=np.concatenate(ev_run),
                               event_cycle=np.concatenate(ev_cycle),
-                              phase_end_reason=tuple(reasons), runs=tuple(runs))
+                              phase_end_reason=tuple(reasons), runs=tuple(runs),
+                              regressor_noise_var=np.concatenate(nv))
 
 
 def _uniform_slabs(slabs):
@@ -804,6 +827,7 @@ class _Terms:
     sigma_v: float
     sigma_a: float
     v_on: float
+    sigma_d: float = 0.0   # deficit noise, from the rest stretches
 
 
 def _slab_terms(slabs, settings: ReleaseSettings, window: int | None = None,
@@ -854,7 +878,7 @@ def _slab_terms(slabs, settings: ReleaseSettings, window: int | None = None,
                 merged.append((s0, s1))
         cycles, prev_end = [], 0
         for m0, m1 in merged:
-            ref1 = m0 - h
+            ref1 = m0 - h - settings.gap
             ref0 = max(prev_end + h, ref1 - settings.reference_samples)
             if ref1 - ref0 >= 1:
                 cycles.append((int(ref0), int(ref1), int(m0), int(m1)))
@@ -869,7 +893,12 @@ def _slab_terms(slabs, settings: ReleaseSettings, window: int | None = None,
             tag_ref = ref if tag_ref is None else tag_ref
             ref = tag_ref
         stop = cycles[i + 1][0] if i + 1 < len(cycles) else slabs.nt
-        d[r1:stop] = slabs.reference_fraction[None, :] * (1.0 - ref[None, :] / H[r1:stop])
+        d[r0:stop] = slabs.reference_fraction[None, :] * (1.0 - ref[None, :] / H[r0:stop])
+    rest_d = [d[r0:r1][ok[r0:r1]] for r0, r1, _, _ in cycles]
+    rest_d = np.concatenate(rest_d) if rest_d else np.zeros(0)
+    rest_d = rest_d[np.isfinite(rest_d)]
+    sigma_d = 1.4826 * float(np.median(np.abs(rest_d - np.median(rest_d)))) if rest_d.size \
+        else 0.0
     if settings.drive == "force":
         g = drive_m_s2(slabs, source="force")
     else:
@@ -877,7 +906,7 @@ def _slab_terms(slabs, settings: ReleaseSettings, window: int | None = None,
         g = drive_m_s2(slabs, particle_fraction=c, source="gradient")
     g = sg(g, w, 2, axis=0, mode="interp")
     return _Terms(v=v_s, a=a, d=d, g=g, usable=ok, cycles=cycles, sigma_v=sigma_v,
-                  sigma_a=sigma_a, v_on=v_on)
+                  sigma_a=sigma_a, v_on=v_on, sigma_d=sigma_d)
 
 
 def _erode_time(mask, n):
@@ -889,16 +918,22 @@ def _erode_time(mask, n):
                                   border_value=0)
 
 
-def release_mask(terms: _Terms, settings: ReleaseSettings):
+def release_mask(terms: _Terms, settings: ReleaseSettings, j_scale: float | None = None):
     """The release phases: (mask (nt, ns), cycle index (nt, ns) or −1, list of phases).
 
     Each phase is (cycle, slab, start, stop, reason); the rule is the module docstring's.
+    Without ``j_scale`` (the first pass) the outlet take-over is "X rises while a falls" and
+    a phase is kept if a rose above its noise; with it (the second pass) the take-over is
+    "a < ½ j_scale X while X is above its noise" and a phase is kept if X rose above its
+    noise.
     """
     nt, ns = terms.v.shape
     mask = np.zeros((nt, ns), dtype=bool)
     label = np.full((nt, ns), -1)
     phases = []
     a_sig = settings.rest_sigma * terms.sigma_a
+    x_sig = settings.rest_sigma * terms.sigma_d * float(np.nanmedian(np.abs(terms.g)))
+    m = settings.takeover
     for ci, (r0, r1, m0, m1) in enumerate(terms.cycles):
         end = min(nt, m1 + settings.window_samples // 2)
         for k in range(1, ns - 1):
@@ -909,15 +944,18 @@ def release_mask(terms: _Terms, settings: ReleaseSettings):
             on = np.flatnonzero((v > terms.v_on) & ok)
             if on.size == 0:
                 continue
+            # the front's passage: the first sample above the rest noise, backed up by a
+            # window so that the crossing (where noise decides) is not the phase's edge
             s0 = int(on[0])
-            if not ok[s0]:
-                continue
+            back = max(0, s0 - settings.backtrack)
+            while back < s0 and not ok[back]:
+                back += 1
             peak = np.maximum.accumulate(a[s0:])
             stalled = (a[s0:] < settings.stop_fraction * peak) & (peak > a_sig)
-            rising_x = np.diff(X[s0:]) > 0
-            falling_a = np.diff(a[s0:]) < 0
-            both = np.concatenate([[False], rising_x & falling_a])
-            m = settings.takeover
+            if j_scale is None:
+                both = np.concatenate([[False], (np.diff(X[s0:]) > 0) & (np.diff(a[s0:]) < 0)])
+            else:
+                both = (a[s0:] < 0.5 * j_scale * X[s0:]) & (X[s0:] > x_sig)
             takeover = np.zeros_like(both)
             for s, e in _runs_of(both):
                 if e - s >= m:
@@ -933,12 +971,29 @@ def release_mask(terms: _Terms, settings: ReleaseSettings):
             stop = s0 + first - settings.guard
             if stop - s0 < settings.min_phase_samples:
                 continue
-            if np.max(a[s0:stop]) <= a_sig:
+            if j_scale is None:
+                if np.max(a[s0:stop]) <= a_sig:     # it never accelerated beyond the noise
+                    continue
+            elif np.max(X[s0:stop]) <= x_sig:       # a cut on X, not on a: unbiased
                 continue
+            s0 = back
             mask[r1 + s0:r1 + stop, k] = True
             label[r1 + s0:r1 + stop, k] = ci
             phases.append((ci, k, r1 + s0, r1 + stop, reason))
     return mask, label, phases
+
+
+def _two_pass_phases(terms: _Terms, settings: ReleaseSettings):
+    """Phases of the second pass, with the first pass's J as the take-over scale."""
+    _, _, phases = release_mask(terms, settings)
+    X = terms.d * terms.g
+    num = den = 0.0
+    for _, k, s0, s1, _ in phases:
+        num += float(np.dot(terms.a[s0:s1, k], X[s0:s1, k]))
+        den += float(np.dot(X[s0:s1, k], X[s0:s1, k]))
+    if den <= 0 or num <= 0:
+        return phases
+    return release_mask(terms, settings, j_scale=num / den)[2]
 
 
 def _samples_from(terms: _Terms, slabs, phases, run: int = 0, source: str = "",
@@ -966,7 +1021,8 @@ def _samples_from(terms: _Terms, slabs, phases, run: int = 0, source: str = "",
                           phase=cat["phase"].astype(int),
                           event_run=np.full(len(cycles_used), run),
                           event_cycle=np.asarray(cycles_used, dtype=int),
-                          phase_end_reason=tuple(p[4] for p in phases), runs=(source,))
+                          phase_end_reason=tuple(p[4] for p in phases), runs=(source,),
+                          regressor_noise_var=cat["g"] ** 2 * terms.sigma_d ** 2)
 
 
 def release_samples(slabs, settings: ReleaseSettings = ReleaseSettings(), run: int = 0,
@@ -985,7 +1041,7 @@ def release_samples(slabs, settings: ReleaseSettings = ReleaseSettings(), run: i
     """
     slabs = _uniform_slabs(slabs)
     terms = _slab_terms(slabs, settings)
-    _, _, phases = release_mask(terms, settings)
+    phases = _two_pass_phases(terms, settings)
     if window is not None and window != settings.window_samples:
         terms = _slab_terms(slabs, settings, window=window, cycles=terms.cycles,
                             rest=(terms.sigma_v, terms.sigma_a))
@@ -1012,7 +1068,7 @@ def moving_samples(slabs, settings: ReleaseSettings = ReleaseSettings(),
     keep = np.abs(samples.velocity_m_s) > terms.v_on
     return dataclasses.replace(samples, **{k: getattr(samples, k)[keep] for k in (
         "acceleration_m_s2", "deficit", "drive_m_s2", "velocity_m_s", "time_s", "progress",
-        "slab", "event", "phase")})
+        "slab", "event", "phase", "regressor_noise_var")})
 
 
 # ---------------------------------------------------------------------------- fits
@@ -1067,9 +1123,10 @@ class Dependence:
 class SlabClosureResult:
     """J from the release phases: linear and monotone fits, intervals, consistency, form."""
 
-    j_closure: float
-    j_se: float                    # cluster-robust (clusters = release events)
-    j_ci: tuple                    # the chosen interval, widened by |smoothing_bias|
+    j_closure: float               # smoothing bias removed
+    j_uncorrected: float           # Σ a X / Σ (X² − noise) at the analysis window
+    j_se: float                    # cluster-robust (clusters = release events) ⊕ |b|/2
+    j_ci: tuple                    # the chosen interval, shifted by −b and widened by |b|/2
     j_ci_percentile: tuple
     interval: str
     confidence: float
@@ -1093,12 +1150,14 @@ class SlabClosureResult:
     phase_end_counts: dict
     samples: ReleaseSamples | None = None
     settings: ReleaseSettings = ReleaseSettings()
+    alt_samples: ReleaseSamples | None = None   # the samples at the narrower window
 
     def to_mapping(self) -> dict:
         """JSON types; the samples and the full isotonic curve are left out (the curve is
         given at ≤ 200 points)."""
         out = {f.name: _mapping(getattr(self, f.name)) for f in dataclasses.fields(self)
-               if f.name not in ("samples", "isotonic_deficit", "isotonic_phi")}
+               if f.name not in ("samples", "alt_samples", "isotonic_deficit",
+                                 "isotonic_phi")}
         step = max(1, self.isotonic_deficit.size // 200)
         out["isotonic_deficit"] = _mapping(self.isotonic_deficit[::step])
         out["isotonic_phi"] = _mapping(self.isotonic_phi[::step])
@@ -1110,7 +1169,7 @@ def _group_sums(samples: ReleaseSamples, key):
     X = samples.regressor_m_s2
     n = int(key.max()) + 1 if key.size else 0
     return (np.bincount(key, weights=samples.acceleration_m_s2 * X, minlength=n),
-            np.bincount(key, weights=X * X, minlength=n))
+            np.bincount(key, weights=X * X - samples.noise_var, minlength=n))
 
 
 def _ratio_se(num, den):
@@ -1181,7 +1240,7 @@ def _group_estimate(samples, sel, label, cluster_key, errors=None, **kw) -> Grou
     a = samples.acceleration_m_s2[sel]
     u, inv = np.unique(key, return_inverse=True)
     num = np.bincount(inv, weights=a * X, minlength=u.size)
-    den = np.bincount(inv, weights=X * X, minlength=u.size)
+    den = np.bincount(inv, weights=X * X - samples.noise_var[sel], minlength=u.size)
     j, se, n = _ratio_se(num, den)
     if errors is not None:
         se = errors(sel, j, se, n, float(den.sum()))
@@ -1214,7 +1273,7 @@ def _error_model(samples: ReleaseSamples, alt: ReleaseSamples | None, factor: fl
         base = max(parts) if parts else math.nan
         if alt is not None and math.isfinite(j):
             Xa = alt.regressor_m_s2[sel]
-            dd = float(np.dot(Xa, Xa))
+            dd = float(np.dot(Xa, Xa) - np.sum(alt.noise_var[sel]))
             if dd > 0:
                 b = (j - float(np.dot(alt.acceleration_m_s2[sel], Xa)) / dd) * factor
                 base = math.hypot(base, b)
@@ -1328,8 +1387,10 @@ def fit_release(samples: ReleaseSamples, settings: ReleaseSettings = ReleaseSett
     J, se, _ = _ratio_se(num, den)
     stud, pct = _bootstrap(num, den, settings)
     ci0 = stud if settings.interval == "studentized" else pct
-    b = abs(smoothing_bias) if math.isfinite(smoothing_bias) else 0.0
-    ci = (ci0[0] - b, ci0[1] + b)
+    b = smoothing_bias if math.isfinite(smoothing_bias) else 0.0
+    # remove the smoothing bias, and widen by half of it (its own uncertainty)
+    ci = (ci0[0] - b - 0.5 * abs(b), ci0[1] - b + 0.5 * abs(b))
+    pct = (pct[0] - b - 0.5 * abs(b), pct[1] - b + 0.5 * abs(b))
     sst = float(np.sum((a - a.mean()) ** 2))
     r2 = 1.0 - float(np.sum((a - J * X) ** 2)) / sst if sst > 0 else math.nan
     ds, phi, r2_iso = isotonic_closure(samples.deficit, samples.drive_m_s2, a)
@@ -1362,7 +1423,7 @@ def fit_release(samples: ReleaseSamples, settings: ReleaseSettings = ReleaseSett
     for reason in samples.phase_end_reason:
         counts[reason] = counts.get(reason, 0) + 1
     return SlabClosureResult(
-        j_closure=J, j_se=se, j_ci=ci, j_ci_percentile=pct, interval=settings.interval,
+        j_closure=J - b, j_uncorrected=J, j_se=math.hypot(se, 0.5 * b), j_ci=ci, j_ci_percentile=pct, interval=settings.interval,
         confidence=settings.confidence, r2=r2, r2_isotonic=r2_iso, r2_cv_linear=cv_l,
         r2_cv_isotonic=cv_i, smoothing_bias=float(smoothing_bias), n_samples=samples.n,
         n_phases=int(np.unique(samples.phase).size), n_events=samples.n_events,
@@ -1386,12 +1447,25 @@ def _pooled_samples(slabs_list, settings, window=None):
     return ReleaseSamples.concatenate(parts)
 
 
+def _fit_with_bias(samples, alt, factor, settings, keep_samples=True):
+    """:func:`fit_release` with the smoothing bias b = (J_w − J_w') × factor from ``alt``."""
+    bias = 0.0
+    if alt is not None and factor > 0:
+        j0 = _ratio_se(*_group_sums(samples, samples.event))[0]
+        j_alt = _ratio_se(*_group_sums(alt, alt.event))[0]
+        if math.isfinite(j0) and math.isfinite(j_alt):
+            bias = (j0 - j_alt) * factor
+    res = fit_release(samples, settings, smoothing_bias=bias, keep_samples=keep_samples,
+                      alt=alt, bias_factor=factor)
+    return dataclasses.replace(res, alt_samples=alt if keep_samples else None)
+
+
 def slab_closure(runs, settings: ReleaseSettings = ReleaseSettings(),
                  keep_samples: bool = True) -> SlabClosureResult:
     """J from the release phases of one run or several (pooled): :func:`fit_release` on the
-    samples of every run, with the smoothing bias estimated from a window 4 samples
-    narrower on the same phases (Savitzky–Golay bias ∝ window², Richardson-style):
-    b = (J_w − J_w') w²/(w² − w'²), added to the interval on both sides.
+    samples of every run, with the Savitzky–Golay bias (∝ window²) estimated from a window
+    4 samples narrower on the same phases, b = (J_w − J_w') w²/(w² − w'²) (Richardson),
+    removed from J, and half of it added to the interval on both sides.
 
     Parameters
     ----------
@@ -1402,18 +1476,10 @@ def slab_closure(runs, settings: ReleaseSettings = ReleaseSettings(),
     samples = _pooled_samples(slabs_list, settings)
     w = settings.window_samples
     w2 = max(5, w - 4)
-    bias = 0.0
     if w2 < w and samples.n >= 10:
         alt = _pooled_samples(slabs_list, settings, window=w2)
-        num, den = _group_sums(alt, alt.event)
-        j_alt = _ratio_se(num, den)[0]
-        num, den = _group_sums(samples, samples.event)
-        j0 = _ratio_se(num, den)[0]
-        factor = w * w / (w * w - w2 * w2)
-        bias = (j0 - j_alt) * factor
-        return fit_release(samples, settings, smoothing_bias=bias, keep_samples=keep_samples,
-                           alt=alt, bias_factor=factor)
-    return fit_release(samples, settings, smoothing_bias=bias, keep_samples=keep_samples)
+        return _fit_with_bias(samples, alt, w * w / (w * w - w2 * w2), settings, keep_samples)
+    return fit_release(samples, settings, keep_samples=keep_samples)
 
 
 def pooled_slab_regression(runs, settings: ReleaseSettings = ReleaseSettings()
@@ -1502,9 +1568,15 @@ def slab_stability(runs, settings: ReleaseSettings = ReleaseSettings(),
         in_a = np.arange(samples.n_events) % 2 == 0
         names = ("even cycles", "odd cycles")
     halves = []
+    alt = base.alt_samples
+    w = settings.window_samples
+    w2 = max(5, w - 4)
+    factor = w * w / (w * w - w2 * w2) if alt is not None else 0.0
     for name, sel in zip(names, (in_a, ~in_a)):
-        res = row(name, lambda sel=sel: fit_release(samples.select(np.flatnonzero(sel)),
-                                                    settings, keep_samples=False))
+        ev = np.flatnonzero(sel)
+        res = row(name, lambda ev=ev: _fit_with_bias(
+            samples.select(ev), alt.select(ev) if alt is not None else None, factor,
+            settings, keep_samples=False))
         halves.append(res)
     test = _chi2([h.j_closure for h in halves if h], [h.j_se for h in halves if h],
                  base.j_closure) if all(halves) else ConsistencyTest(math.nan, 0, math.nan)
