@@ -54,7 +54,76 @@ Method
 7. Stability: :func:`j_stability` recomputes J on fields subsampled in time (every k-th sample)
    and re-binned in z (k adjacent bins merged, velocity volume-weighted), with the same
    window in samples (so the smoothing time scales with the interval).
+
+Release phases (Lagrangian slabs, ``slabs.npz``; :func:`slab_closure`)
+-----------------------------------------------------------------------
+The pooled regression above averages every flowing sample; but a section also runs
+stick-slip (a of either sign at any deficit) and outlet-limited (a ≈ 0 while c_max − c
+grows), and it decelerates at blockage — none of which the closure describes. The
+Lagrangian estimator fits the closure only where it applies, on slabs that carry their own
+static reference (validation/slabs.py): a = d v_k/dt is the material acceleration (no
+v ∂v/∂z), c_max − c = c_ref,k (1 − H_ref,k/H_k) (no frozen packing structure), and
+g_eff = g + F_air/M from the exact air force (``drive="force"``) or g − ∂p/∂z/(ρc).
+
+*Smoothing.* v, a = dv/dt, the depths and the drive are Savitzky–Golay smoothed (quadratic,
+``window_samples``). *Noise levels* σ_v, σ_a come from the samples before the outlet opens
+(else the quietest fifth of the record), σ_d from the rest stretches below.
+
+*Cycles.* A cycle is a maximal stretch in which some usable slab moves, |v| > 5 σ_v (gaps
+shorter than a window joined). Its rest reference H_ref,k is the mean spacing over up to
+``reference_samples`` rest samples ending two windows before the first motion.
+Why two windows: the 5 σ crossing lags the true onset; a reference taken after the outlet
+has started already holds part of the deficit and biases J up. Why per cycle
+(``reference="cycle"``): after a blockage the bed re-settles; a bed at rest is, by
+definition, at its static packing, so each release is measured from its own rest state
+(``"tag"`` keeps the first rest for every cycle, for a bed that stays loose).
+A slab is usable while it and its two neighbours hold every bead they had at tagging (the
+spacing uses the neighbours), half a window inside that span; the end slabs have no
+spacing.
+
+*The phase of a slab in a cycle* starts at the decompaction front's passage — its first
+sample above 5 σ_v, backed up by one window (``backtrack_samples``) so that the crossing,
+where noise decides, is not the phase's edge; before the passage the slab is at rest and
+a ≈ X ≈ 0, consistent with the closure. It ends at the first of:
+
+1. **the speed stops growing**: a < ``stop_fraction`` × its peak so far (once that peak is
+   above 5 σ_a). This also cuts a blockage front (deceleration, a < 0) and the start of a
+   stick-slip stall. Why a fraction and not a = 0: the tail where a → 0 carries little
+   leverage, and the regimes that follow set in at a ≈ 0, where noise decides the crossing.
+2. **the outlet takes over**: for ``takeover_samples`` consecutive samples, a < ½ J₀ X while
+   X > 5 σ_X — the deficit is open, yet the grains accelerate at less than half what the
+   closure says (the outlet, not the weight, sets the flow). J₀ is a first pass with this
+   cut replaced by "X rises while a falls". Why a factor 2: only a gross failure cuts; a
+   milder departure from the linear form stays in the fit and shows in the diagnostics
+   below, so the cut cannot hide a wrong form.
+3. **the slab leaves**: it or a neighbour loses beads into the cone (or the record ends).
+
+The last half window plus ``guard_samples`` before the end are dropped (their smoothed a
+already sees the regime that ended the phase). A phase is kept if it is at least
+``min_phase_samples`` long and X rose above 5 σ_X in it — a cut on the regressor, not on a,
+since selecting on the response would bias the slope.
+
+*Fits.* J = Σ a X / Σ (X² − σ_X²) through the origin (σ_X² = g² σ_d² removes the
+attenuation by deficit noise), R² on the phase samples; beside it the free monotone fit
+a ≈ φ(c_max − c) g_eff by ``scipy.optimize.isotonic_regression`` of a/g on the deficit with
+weights g², its R², and both forms' held-out R² (folds of whole events): the monotone form
+is needed only if it predicts held-out events better. The smoothing bias b (Richardson, a
+window 4 samples narrower on the same phases) is removed from J and half of it widens the
+interval.
+
+*Intervals.* The independent units are release events (run × cycle): the slabs of one
+event share a rest reference, a drive history and correlated noise. Events are resampled
+with replacement (studentized bootstrap of the ratio; cluster-robust standard error);
+with fewer than 3 events the (event, slab) phases are the clusters. Per-run and per-event
+estimates are tested for consistency by χ² against the pooled J (a group's error: its own
+cluster SE if it has ≥ 4 clusters, at least its share of the whole record's precision, ⊕
+its own smoothing bias). Stability (:func:`slab_stability`): time stride ×2 (window halved,
+same smoothing time), slab width ×2 (adjacent slabs merged), two disjoint halves of the
+runs (or alternate cycles of one run). Form (:func:`j_dependence`): J in quantile bins of the
+drive g_eff, the velocity, the deficit and the phase progress, with a χ² of constancy and
+a weighted trend — a J that depends on the drive, the velocity or the phase shows here.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -72,7 +141,13 @@ from .fronts import FrontAnalysis, FrontRule, detect_fronts
 
 __all__ = ["ClosureSettings", "ClosureResult", "extract_closure", "isotonic_regression",
            "static_packing", "j_stability", "resample_uniform", "subsample_fields", "rebin_fields",
-           "material_acceleration"]
+           "material_acceleration",
+           # release phases on Lagrangian slabs
+           "ReleaseSettings", "ReleaseSamples", "SlabClosureResult", "GroupEstimate",
+           "ConsistencyTest", "Dependence", "SlabStability", "StabilityRow", "CampaignPoint",
+           "CampaignClosure", "release_samples", "moving_samples", "release_mask",
+           "fit_release", "isotonic_closure", "j_dependence", "slab_closure",
+           "pooled_slab_regression", "slab_stability", "campaign_closure"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -637,7 +712,7 @@ class ReleaseSettings:
     stop_fraction: float = 0.2
     takeover_samples: int | None = None
     min_phase_samples: int = 5
-    backtrack_samples: int | None = None
+    start_guard_samples: int | None = None
     reference: str = "cycle"
     reference_samples: int = 10
     reference_gap_samples: int | None = None
@@ -654,8 +729,8 @@ class ReleaseSettings:
         require_range("guard_samples", self.guard_samples, 0, 10_000)
         require_range("rest_sigma", self.rest_sigma, 1.0, 100.0)
         require_range("stop_fraction", self.stop_fraction, 0.0, 0.9)
-        if self.backtrack_samples is not None:
-            require_range("backtrack_samples", self.backtrack_samples, 0, 10_000)
+        if self.start_guard_samples is not None:
+            require_range("start_guard_samples", self.start_guard_samples, 0, 10_000)
         if self.takeover_samples is not None:
             require_range("takeover_samples", self.takeover_samples, 2, 10_000)
         require_range("min_phase_samples", self.min_phase_samples, 3, 10_000)
@@ -678,8 +753,9 @@ class ReleaseSettings:
             else self.reference_gap_samples
 
     @property
-    def backtrack(self) -> int:
-        return self.window_samples if self.backtrack_samples is None else self.backtrack_samples
+    def start_guard(self) -> int:
+        return self.window_samples // 2 if self.start_guard_samples is None \
+            else self.start_guard_samples
 
     @property
     def takeover(self) -> int:
@@ -947,9 +1023,7 @@ def release_mask(terms: _Terms, settings: ReleaseSettings, j_scale: float | None
             # the front's passage: the first sample above the rest noise, backed up by a
             # window so that the crossing (where noise decides) is not the phase's edge
             s0 = int(on[0])
-            back = max(0, s0 - settings.backtrack)
-            while back < s0 and not ok[back]:
-                back += 1
+            back = min(s0 + settings.start_guard, len(v))
             peak = np.maximum.accumulate(a[s0:])
             stalled = (a[s0:] < settings.stop_fraction * peak) & (peak > a_sig)
             if j_scale is None:
@@ -969,7 +1043,7 @@ def release_mask(terms: _Terms, settings: ReleaseSettings, j_scale: float | None
                 if idx.size and idx[0] < first:
                     first, reason = int(idx[0]), name
             stop = s0 + first - settings.guard
-            if stop - s0 < settings.min_phase_samples:
+            if stop - back < settings.min_phase_samples:
                 continue
             if j_scale is None:
                 if np.max(a[s0:stop]) <= a_sig:     # it never accelerated beyond the noise
@@ -1529,8 +1603,10 @@ class SlabStability:
 
 def slab_stability(runs, settings: ReleaseSettings = ReleaseSettings(),
                    baseline: SlabClosureResult | None = None) -> SlabStability:
-    """J recomputed at time stride ×2 (window halved so the smoothing time is kept), slab
-    width ×2 (adjacent slabs merged), and on two disjoint halves of the ensemble."""
+    """J recomputed at time stride ×2 (same window in samples, its bias removed as at the
+    base stride), slab width ×2 (adjacent slabs merged), and on two disjoint halves of the
+    ensemble. A row is within the interval when it moves J by less than the baseline
+    interval's half-width."""
     from .slabs import merge_slabs, subsample_slabs
     slabs_list = _as_slabs_list(runs)
     base = baseline or slab_closure(slabs_list, settings, keep_samples=True)
@@ -1549,10 +1625,11 @@ def slab_stability(runs, settings: ReleaseSettings = ReleaseSettings(),
                                      0, error=str(err)))
             return None
 
-    w_half = max(5, (settings.window_samples // 2) | 1)
+    # the same window in samples (twice the smoothing time): the smoothing-bias estimate,
+    # which needs a window 4 samples narrower, stays available
     row("time stride ×2", lambda: slab_closure(
         [subsample_slabs(s, 2) for s in slabs_list],
-        dataclasses.replace(settings, window_samples=w_half,
+        dataclasses.replace(settings,
                             reference_samples=max(1, settings.reference_samples // 2)),
         keep_samples=False))
     row("slab width ×2", lambda: slab_closure([merge_slabs(s, 2) for s in slabs_list],

@@ -16,15 +16,22 @@ is a *piston* standing for the outlet: its motion is prescribed. Each cycle c:
 
    with H_k = z_{k+1} − z_{k−1} (the top slab uses 2 (z_1 − z_0)),
    H_ref,k the spacing at t_o,c (the rest state before the release), and
-   g_eff,k = g − (1/(ρ c_k)) ∂p/∂z. The air is imposed, not solved: the outlet pressure
+   g_eff,k = g − (1/(ρ c_k)) ∂p/∂z, once the decompaction front has passed it: the grain
+   skeleton holds a slab (v = 0) until t_o,c + (L − z_k)/v_df, v_df = ``front_speed_m_s``
+   (SPEC §7: in a short section the front runs at the skeleton's speed, ≈ 5 m/s at
+   E = 1e7 Pa); a held slab has a = 0 while its deficit opens. The closure's own response
+   to the piston is slower than that front and sharp: its deficit falls by ×3–10 per slab
+   ahead of the flow, so merging slabs in pairs does not preserve J on this column (a
+   resolution limit the stability table is there to show). The air is imposed, not solved: the outlet pressure
    p_out(t) = p₀ − Δp_c while the outlet is open (a suction whose amplitude Δp_c varies from
    cycle to cycle, so the drive g_eff varies) relaxes to p₀ over ``suction_length_m`` above
    the outlet, p = p₀ + (p_out − p₀) exp(−(L − z)/ℓ), plus the Darcy gradient of grains
    slipping through air that moves with the outlet flow (SPEC §4.3 with q_a = (1 − c) V_out):
    ∂p/∂z += (η_a/K)(1 − c)(v − V_out). Without that drag the closure alone amplifies without
    bound (the upper slabs, whose deficit the lower ones have opened, outrun them); with it a
-   slab saturates at v − V_out ≈ ρ c g_eff K/(η_a (1 − c)), a few cm/s, as in the DEM. The
-   decompaction front is not imposed: it is the closure's own response to the piston.
+   slab saturates at v − V_out ≈ ρ c g_eff K/(η_a (1 − c)), a few cm/s, as in the DEM.
+   (``deficit_power`` n ≠ 1 replaces J d by J d₀ (d/d₀)ⁿ: a closure of another form, for
+   testing that the estimator shows a wrong form.)
 2. **Closure not obeyed.** A slab leaves the closure when its speed stops growing (a ≤ 0 once
    it moves), or for every slab at the cycle's take-over time t_o,c + τ_c (the outlet takes
    over before the speed peaks). It then runs one of the two regimes the DEM shows that the
@@ -74,6 +81,8 @@ class SyntheticSlabParams:
     section_length_m: float = 0.020
     n_slabs: int = 40
     j_closure: float = 450.0
+    deficit_power: float = 1.0          # n ≠ 1: a = J d₀ (d/d₀)ⁿ g_eff, not the J closure
+    deficit_scale: float = 0.005        # d₀
     c_ref: float = 0.60
     c_ref_spread: float = 0.004         # std of the frozen slab-to-slab packing structure
     n_cycles: int = 10
@@ -82,6 +91,7 @@ class SyntheticSlabParams:
     open_s: float = 3.0e-3              # outlet open time per cycle
     outlet_speed_m_s: float = 0.02
     outlet_ramp_s: float = 0.3e-3
+    front_speed_m_s: float = 5.0        # the skeleton's decompaction front; 0 → none
     suction_min_pa: float = 0.0         # Δp_c spans [min, max] over the cycles
     suction_max_pa: float = 400.0
     suction_length_m: float = 0.008
@@ -114,6 +124,9 @@ class SyntheticSlabParams:
                      "takeover_min_s", "tail_s"):
             require_positive(name, getattr(self, name))
         require_range("n_slabs", self.n_slabs, 5, 10_000)
+        require_range("front_speed_m_s", self.front_speed_m_s, 0.0, None)
+        require_range("deficit_power", self.deficit_power, 0.25, 4.0)
+        require_positive("deficit_scale", self.deficit_scale)
         require_range("n_cycles", self.n_cycles, 1, 1000)
         require_range("c_ref", self.c_ref, 0.3, 0.74)
         require_range("c_ref_spread", self.c_ref_spread, 0.0, 0.05)
@@ -184,7 +197,7 @@ def _integrate(params: SyntheticSlabParams):
     rec_t = np.zeros(n_rec)
     rec_pout = np.zeros(n_rec)
     mode = np.zeros(ns, dtype=np.int64)    # 0 closure (rest included), 1 outlet-limited,
-    #                                        2 stick-slip, 3 blockage
+    #                                        2 stick-slip, 3 blockage, 4 held by the skeleton
     switch_t = np.zeros(ns)
     switch_v = np.zeros(ns)
     h_ref = None
@@ -205,7 +218,7 @@ def _integrate(params: SyntheticSlabParams):
         if k != cycle and tau >= 0.0:          # a new opening: rest reference, closure mode
             cycle = k
             h_ref = spacing(z)
-            mode[:] = 0
+            mode[:] = 4 if p.front_speed_m_s > 0 else 0
             v[:] = 0.0
         hh = spacing(z)
         c = c_ref * h_ref / hh
@@ -213,7 +226,19 @@ def _integrate(params: SyntheticSlabParams):
         pz = (p_out - p.p0_pa) / p.suction_length_m * np.exp(-(L - z) / p.suction_length_m) \
             + p.darcy_resistance_pa_s_m2 * (1.0 - c) * (v - v_piston)
         g_eff = g - pz / (rho * c)
-        a = J * deficit * g_eff
+        if p.deficit_power == 1.0:
+            a = J * deficit * g_eff
+        else:       # a closure of another form: J d₀ (d/d₀)^n g_eff
+            a = J * p.deficit_scale * np.sign(deficit) * np.abs(deficit / p.deficit_scale) \
+                ** p.deficit_power * g_eff
+        if k >= 0 and p.front_speed_m_s > 0:
+            # the skeleton's decompaction front releases the slabs it has passed
+            freed = (mode == 4) & (tau >= (L - z) / p.front_speed_m_s)
+            late = tau >= sched["takeover_s"][k]
+            mode[freed & ~late] = 0
+            mode[freed & late] = 1 if sched["regime"][k] == "outlet-limited" else 2
+            switch_t[freed & late] = t
+            switch_v[freed & late] = 0.0
         if k >= 0 and tau < p.open_s:
             # leave the closure: speed stops growing, or the outlet takes over
             stop = (mode == 0) & (((v > 1e-4) & (a <= 0.0)) | (tau >= sched["takeover_s"][k]))
@@ -223,7 +248,7 @@ def _integrate(params: SyntheticSlabParams):
                 switch_v[stop] = v[stop]
         elif k >= 0:
             # blockage front from the outlet up
-            passed = (mode != 3) & (t >= sched["open_s"][k] + p.open_s
+            passed = (mode != 3) & (mode != 4) & (t >= sched["open_s"][k] + p.open_s
                                     + (L - z) / p.blockage_speed_m_s)
             mode[passed] = 3
         a = np.where(mode == 1, np.minimum(0.0, (v_piston - v) / p.outlet_limit_time_s), a)
@@ -231,6 +256,7 @@ def _integrate(params: SyntheticSlabParams):
         a = np.where(mode == 2, -switch_v * p.stick_slip_amplitude * w_ss
                      * np.cos(w_ss * (t - switch_t)), a)
         a = np.where(mode == 3, -v / p.blockage_time_s, a)
+        a = np.where(mode == 4, 0.0, a)
         a[-1] = 0.0                       # the piston: its speed is prescribed below
         if step % every == 0 and r < n_rec:
             rec_t[r] = t
