@@ -1,0 +1,378 @@
+"""The J closure from release phases, as one self-contained HTML page (SPEC §4.10).
+
+Two pages:
+
+* :func:`write_closure_report` — one run or several pooled: the a-against-X scatter on the
+  release phases with the linear and the monotone fit (and the phase-blind regression on
+  the same slabs beside it, for contrast), J per cycle and per run with their intervals, the
+  χ² consistency tests, the stability table (time stride ×2, slab width ×2, two halves),
+  and J against the drive, the velocity, the deficit and the phase progress.
+* :func:`write_campaign_report` — a sweep: J against a swept parameter (Young's modulus,
+  cohesion, packing …) with intervals, from a table of (parameter values, run dirs).
+
+Figures are matplotlib (Agg) PNGs embedded as base64: the page references nothing outside
+itself. Writes are atomic.
+"""
+from __future__ import annotations
+
+import base64
+import html
+import io
+import math
+import os
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from continuum.files import atomic_write_text  # noqa: E402
+
+from .closure import (CampaignClosure, ReleaseSettings, SlabClosureResult,  # noqa: E402
+                      SlabStability, campaign_closure, pooled_slab_regression, slab_closure,
+                      slab_stability)
+
+__all__ = ["write_closure_report", "write_campaign_report", "closure_figures",
+           "campaign_figure"]
+
+_CSS = """body{font-family:sans-serif;max-width:1150px;margin:1em auto;color:#222}
+table{border-collapse:collapse;margin:.5em 0 1.2em}td,th{border:1px solid #bbb;
+padding:2px 7px;font-size:13px;text-align:right}th{background:#eee}td.l,th.l{text-align:left}
+img{max-width:100%}.warn{color:#a40}.ok{color:#070}h2{border-bottom:1px solid #ccc}
+p.note{font-size:13px;color:#444}"""
+
+
+def _png(fig, dpi=90) -> str:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=dpi, bbox_inches="tight")
+    plt.close(fig)
+    return base64.b64encode(buf.getvalue()).decode("ascii")
+
+
+def _img(b64: str, alt: str) -> str:
+    return f'<img alt="{html.escape(alt)}" src="data:image/png;base64,{b64}">'
+
+
+def _fmt(x, digits=4) -> str:
+    if x is None:
+        return "—"
+    if isinstance(x, (bool, np.bool_)):
+        return "yes" if x else "no"
+    if isinstance(x, (int, np.integer)):
+        return str(int(x))
+    try:
+        x = float(x)
+    except (TypeError, ValueError):
+        return html.escape(str(x))
+    if not math.isfinite(x):
+        return "—"
+    return f"{x:.{digits}g}"
+
+
+def _table(rows, header, left=1) -> str:
+    head = "".join(f'<th class="{"l" if i < left else ""}">{html.escape(h)}</th>'
+                   for i, h in enumerate(header))
+    body = "".join("<tr>" + "".join(f'<td class="{"l" if i < left else ""}">{c}</td>'
+                                    for i, c in enumerate(r)) + "</tr>" for r in rows)
+    return f"<table><tr>{head}</tr>{body}</table>"
+
+
+def _ci(ci) -> str:
+    return f"[{_fmt(ci[0])}, {_fmt(ci[1])}]"
+
+
+# ---------------------------------------------------------------------------- figures
+def closure_figures(res: SlabClosureResult, pooled: SlabClosureResult | None = None) -> dict:
+    """base64 PNGs: ``scatter`` (a vs X, a/g vs deficit), ``per_group`` (J per cycle and per
+    run) and ``dependence`` (J in bins of drive, velocity, deficit, progress)."""
+    figs = {}
+    s = res.samples
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
+    ax = axes[0]
+    if pooled is not None and pooled.samples is not None:
+        ps = pooled.samples
+        step = max(1, ps.n // 6000)
+        ax.plot(ps.regressor_m_s2[::step], ps.acceleration_m_s2[::step], ".", ms=1.5,
+                color="0.75", label=f"every moving sample (J = {_fmt(pooled.j_closure, 3)}, "
+                                    f"R² = {_fmt(pooled.r2, 2)})", zorder=1)
+    if s is not None and s.n:
+        step = max(1, s.n // 6000)
+        sc = ax.scatter(s.regressor_m_s2[::step], s.acceleration_m_s2[::step], s=3,
+                        c=s.event[::step], cmap="viridis", zorder=2)
+        fig.colorbar(sc, ax=ax, label="release event")
+        x = np.linspace(0.0, float(np.max(s.regressor_m_s2)), 50)
+        ax.plot(x, res.j_closure * x, "r-", lw=1.5, zorder=3,
+                label=f"linear J = {_fmt(res.j_closure, 4)} (R² = {_fmt(res.r2, 3)})")
+    if s is not None and s.n:       # frame the release phases; the grey cloud is clipped
+        xr = (float(np.min(s.regressor_m_s2)), float(np.max(s.regressor_m_s2)))
+        ar = (float(np.min(s.acceleration_m_s2)), float(np.max(s.acceleration_m_s2)))
+        pad_x, pad_a = 0.15 * (xr[1] - xr[0]) or 1.0, 0.15 * (ar[1] - ar[0]) or 1.0
+        ax.set_xlim(xr[0] - pad_x, xr[1] + pad_x)
+        ax.set_ylim(ar[0] - pad_a, ar[1] + pad_a)
+    ax.set_xlabel("X = (c_max − c) g_eff  [m/s²]")
+    ax.set_ylabel("a = dv/dt  [m/s²]")
+    ax.set_title("release phases (grey: every moving sample, clipped)" if pooled is not None
+                 else "release phases")
+    ax.legend(fontsize=8, loc="upper left")
+    ax = axes[1]
+    if s is not None and s.n:
+        keep = np.abs(s.drive_m_s2) > 0.05 * np.median(np.abs(s.drive_m_s2))
+        step = max(1, int(keep.sum()) // 6000)
+        ax.plot(s.deficit[keep][::step], (s.acceleration_m_s2 / s.drive_m_s2)[keep][::step],
+                ".", ms=2, color="tab:blue", alpha=0.5, label="a / g_eff")
+        d = np.linspace(0, float(np.max(s.deficit)), 50)
+        ax.plot(d, res.j_closure * d, "r-", label="J (c_max − c)")
+        ax.step(res.isotonic_deficit, res.isotonic_phi, "k-", where="post", lw=1.5,
+                label=f"monotone φ (R² = {_fmt(res.r2_isotonic, 3)})")
+    ax.set_xlabel("c_max − c")
+    ax.set_ylabel("a / g_eff")
+    ax.set_title("linear and free monotone closure")
+    ax.legend(fontsize=8, loc="upper left")
+    figs["scatter"] = _png(fig)
+
+    fig, axes = plt.subplots(1, 2, figsize=(11, 3.6), gridspec_kw={"width_ratios": [3, 1]})
+    for ax, groups, name in ((axes[0], res.per_event, "release event (run, cycle)"),
+                             (axes[1], res.per_run, "run")):
+        j = np.array([g.j_closure for g in groups])
+        e = 1.96 * np.array([g.j_se for g in groups])
+        ax.axhspan(res.j_ci[0], res.j_ci[1], color="r", alpha=0.15, label="pooled 95 %")
+        ax.axhline(res.j_closure, color="r", lw=1)
+        ax.errorbar(np.arange(j.size), j, yerr=np.nan_to_num(e), fmt="o", ms=4, capsize=2)
+        ax.set_xlabel(name)
+        ax.set_ylabel("J")
+        ax.set_xticks(np.arange(j.size))
+        ax.set_xticklabels([f"{g.run},{g.cycle}" if g.cycle >= 0 else str(g.run)
+                            for g in groups], fontsize=7, rotation=90 if j.size > 12 else 0)
+    axes[0].legend(fontsize=8)
+    figs["per_group"] = _png(fig)
+
+    fig, axes = plt.subplots(1, len(res.dependence), figsize=(11, 3.0), sharey=True)
+    units = {"drive": "g_eff [m/s²]", "velocity": "v [m/s]", "deficit": "c_max − c",
+             "progress": "phase progress"}
+    for ax, dep in zip(np.atleast_1d(axes), res.dependence):
+        j = np.array([b.j_closure for b in dep.bins])
+        e = 1.96 * np.array([b.j_se for b in dep.bins])
+        ax.axhspan(res.j_ci[0], res.j_ci[1], color="r", alpha=0.15)
+        ax.errorbar(dep.bin_centres, j, yerr=np.nan_to_num(e), fmt="o-", ms=4, capsize=2)
+        ax.set_xlabel(units.get(dep.variable, dep.variable))
+        ax.set_title(f"χ² p = {_fmt(dep.constancy.p_value, 2)}", fontsize=9)
+    np.atleast_1d(axes)[0].set_ylabel("J in the bin")
+    figs["dependence"] = _png(fig)
+    return figs
+
+
+def campaign_figure(camp: CampaignClosure, parameter: str, log_x: bool | None = None) -> str:
+    """J against ``parameter`` with the pooled 95 % intervals, base64 PNG."""
+    rows = camp.table(parameter)
+    fig, ax = plt.subplots(figsize=(7, 4))
+    if rows:
+        x = np.array([float(r[0]) for r in rows])
+        j = np.array([r[1] for r in rows])
+        lo = np.array([r[2] for r in rows])
+        hi = np.array([r[3] for r in rows])
+        ax.errorbar(x, j, yerr=[np.nan_to_num(j - lo), np.nan_to_num(hi - j)], fmt="o",
+                    capsize=3)
+        if log_x is None:
+            log_x = bool(np.all(x > 0) and x.max() / x.min() >= 5)
+        if log_x:
+            ax.set_xscale("log")
+    ax.axhline(0, color="0.6", lw=0.8)
+    ax.set_xlabel(parameter)
+    ax.set_ylabel("J (release phases, pooled runs)")
+    ax.set_title(f"J against {parameter}")
+    return _png(fig)
+
+
+# ---------------------------------------------------------------------------- pages
+def _verdict(res: SlabClosureResult, stab: SlabStability | None) -> str:
+    lines = []
+    half = 0.5 * (res.j_ci[1] - res.j_ci[0])
+    ident = res.j_ci[0] > 0 and half <= 0.25 * abs(res.j_closure)
+    lines.append(f'<p class="{"ok" if ident else "warn"}">J = {_fmt(res.j_closure)} '
+                 f'(95 % {_ci(res.j_ci)}, half-width {_fmt(100 * half / abs(res.j_closure), 3)}'
+                 f' % of J): {"identified" if ident else "not identified"} by the interval '
+                 f'criterion (excludes zero, half-width ≤ 25 %).</p>')
+    if math.isfinite(res.runs_test.p_value):
+        ok = res.runs_test.p_value > 0.05
+        lines.append(f'<p class="{"ok" if ok else "warn"}">Runs {"consistent" if ok else "inconsistent"}'
+                     f': χ² = {_fmt(res.runs_test.statistic, 3)} for {res.runs_test.dof} dof, '
+                     f'p = {_fmt(res.runs_test.p_value, 2)}.</p>')
+    worst = min(res.dependence, key=lambda d: d.constancy.p_value
+                if math.isfinite(d.constancy.p_value) else 1.0)
+    if math.isfinite(worst.constancy.p_value) and worst.constancy.p_value < 0.01:
+        lines.append(f'<p class="warn">J depends on the {worst.variable} (χ² p = '
+                     f'{_fmt(worst.constancy.p_value, 2)}, change across the bins '
+                     f'{_fmt(100 * worst.relative_change, 2)} % of J): the linear closure has '
+                     f'the wrong form here; see the monotone fit and the held-out R².</p>')
+    else:
+        lines.append('<p class="ok">No significant dependence of J on the drive, the '
+                     'velocity, the deficit or the phase progress (all χ² p ≥ 0.01).</p>')
+    if math.isfinite(res.r2_cv_isotonic) and math.isfinite(res.r2_cv_linear):
+        better = res.r2_cv_isotonic > res.r2_cv_linear + 0.02
+        lines.append(f'<p class="{"warn" if better else "ok"}">Held-out R²: linear '
+                     f'{_fmt(res.r2_cv_linear, 3)}, monotone {_fmt(res.r2_cv_isotonic, 3)} — '
+                     f'{"the monotone form predicts held-out events better" if better else "the linear form suffices"}.</p>')
+    if stab is not None:
+        moved = [r.change for r in stab.rows if not r.within_interval]
+        lines.append(f'<p class="{"warn" if moved else "ok"}">Stability: '
+                     + ("J moves by more than its interval under " + ", ".join(moved)
+                        if moved else "J moves by less than its interval under every change")
+                     + ".</p>")
+    return "\n".join(lines)
+
+
+def _summary_rows(res: SlabClosureResult):
+    return [("J (smoothing bias removed)", _fmt(res.j_closure)),
+            ("J at the analysis window", _fmt(res.j_uncorrected)),
+            ("standard error (events)", _fmt(res.j_se, 3)),
+            (f"{int(100 * res.confidence)} % interval ({res.interval})", _ci(res.j_ci)),
+            ("percentile interval", _ci(res.j_ci_percentile)),
+            ("smoothing bias removed", _fmt(res.smoothing_bias, 3)),
+            ("R² linear / monotone (release phases)",
+             f"{_fmt(res.r2, 4)} / {_fmt(res.r2_isotonic, 4)}"),
+            ("held-out R² linear / monotone",
+             f"{_fmt(res.r2_cv_linear, 4)} / {_fmt(res.r2_cv_isotonic, 4)}"),
+            ("runs / release events / phases / samples",
+             f"{res.n_runs} / {res.n_events} / {res.n_phases} / {res.n_samples}"),
+            ("resampled unit", res.cluster_unit),
+            ("phase ends", ", ".join(f"{k}: {v}" for k, v in
+                                     sorted(res.phase_end_counts.items())))]
+
+
+def _group_rows(groups):
+    return [(html.escape(g.label), _fmt(g.j_closure), _fmt(g.j_se, 3),
+             _ci((g.j_closure - 1.96 * g.j_se, g.j_closure + 1.96 * g.j_se)),
+             _fmt(g.mean_drive_m_s2, 3), _fmt(1e3 * g.mean_velocity_m_s, 3),
+             _fmt(1e3 * g.mean_deficit, 3), str(g.n_clusters), str(g.n_samples))
+            for g in groups]
+
+
+_GROUP_HEADER = ("group", "J", "SE", "≈95 %", "g_eff [m/s²]", "v [mm/s]",
+                 "c_max − c [1e-3]", "clusters", "samples")
+
+
+def write_closure_report(runs, out: str | os.PathLike,
+                         settings: ReleaseSettings = ReleaseSettings(), *,
+                         title: str = "J from release phases",
+                         stability: bool = True, contrast: bool = True) -> Path:
+    """Write the HTML page for one run or several pooled (module docstring).
+
+    Parameters
+    ----------
+    runs : Slabs, path, or a sequence of them
+        Run directories holding ``slabs.npz`` (or the files, or Slabs objects).
+    out : path
+        The HTML file to write.
+    stability, contrast : bool
+        Include the stability table; put the phase-blind regression beside the fit.
+
+    Returns
+    -------
+    Path of the page written.
+    """
+    res = slab_closure(runs, settings)
+    stab = slab_stability(runs, settings, baseline=res) if stability else None
+    pooled = pooled_slab_regression(runs, settings) if contrast else None
+    figs = closure_figures(res, pooled)
+    parts = [f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>{html.escape(title)}"
+             f"</title><style>{_CSS}</style></head><body><h1>{html.escape(title)}</h1>",
+             '<p class="note">Closure (SPEC §4.10): a ≡ dv/dt = J (c_max − c)(g − ∂p/∂z/(ρc)), '
+             'z down. Lagrangian slabs: a is the slab\'s material acceleration, c_max − c = '
+             'c_ref (1 − H_ref/H) from the spacing of its neighbours\' centroids, the drive from '
+             'the exact air force. Fitted only on release phases (validation/closure.py '
+             'explains each cut).</p>',
+             '<section id="verdict"><h2>Verdict</h2>', _verdict(res, stab), "</section>",
+             '<section id="summary"><h2>Fit</h2>', _table(_summary_rows(res),
+                                                         ("quantity", "value")),
+             _img(figs["scatter"], "a against X on the release phases"), "</section>"]
+    if pooled is not None:
+        inside = pooled.j_ci[0] <= res.j_closure <= pooled.j_ci[1]
+        parts.append(f'<p class="note">Phase-blind regression on the same slabs (every moving '
+                     f'sample): J = {_fmt(pooled.j_closure)} {_ci(pooled.j_ci)}, R² = '
+                     f'{_fmt(pooled.r2, 3)} over {pooled.n_samples} samples'
+                     f'{"" if inside else " — its interval excludes the release-phase J"}.'
+                     f'</p>')
+    parts += ['<section id="groups"><h2>J per cycle and per run</h2>',
+              _img(figs["per_group"], "J per release event and per run"),
+              "<h3>Consistency</h3>",
+              _table([("runs", _fmt(res.runs_test.statistic, 4), str(res.runs_test.dof),
+                       _fmt(res.runs_test.p_value, 3)),
+                      ("release events", _fmt(res.events_test.statistic, 4),
+                       str(res.events_test.dof), _fmt(res.events_test.p_value, 3))],
+                     ("groups", "χ²", "dof", "p")),
+              "<h3>Per run</h3>", _table(_group_rows(res.per_run), _GROUP_HEADER),
+              "<h3>Per release event</h3>", _table(_group_rows(res.per_event),
+                                                   _GROUP_HEADER),
+              "</section>"]
+    if stab is not None:
+        rows = [(html.escape(r.change), _fmt(r.j_closure), _ci(r.j_ci), _fmt(r.shift, 3),
+                 '<span class="ok">yes</span>' if r.within_interval else
+                 '<span class="warn">no</span>', str(r.n_events), html.escape(r.error))
+                for r in stab.rows]
+        parts += ['<section id="stability"><h2>Stability</h2>',
+                  f'<p class="note">Baseline J = {_fmt(stab.baseline_j)} {_ci(stab.baseline_ci)}'
+                  f'; "within" = moves J by less than the baseline interval\'s half-width. '
+                  f'Halves: χ² = {_fmt(stab.halves_test.statistic, 3)}, p = '
+                  f'{_fmt(stab.halves_test.p_value, 3)}.</p>',
+                  _table(rows, ("change", "J", "95 %", "shift", "within", "events",
+                                "error")), "</section>"]
+    dep_rows = [(d.variable, _fmt(d.constancy.statistic, 4), str(d.constancy.dof),
+                 _fmt(d.constancy.p_value, 3), _fmt(d.slope_per_unit, 3),
+                 _fmt(d.slope_se, 3), _fmt(100 * d.relative_change, 3))
+                for d in res.dependence]
+    parts += ['<section id="form"><h2>Does J depend on the drive, the velocity or the phase?'
+              '</h2>', _img(figs["dependence"], "J in bins of each variable"),
+              _table(dep_rows, ("variable", "χ² (constancy)", "dof", "p", "slope dJ/dx",
+                                "slope SE", "change across bins [% of J]")),
+              "</section>",
+              '<section id="settings"><h2>Settings and sources</h2>',
+              _table([(html.escape(k), html.escape(str(v)))
+                      for k, v in res.settings.__dict__.items()], ("setting", "value")),
+              "<ul>" + "".join(f"<li>{html.escape(str(r) or '(in memory)')}</li>"
+                               for r in (res.samples.runs if res.samples else ())) + "</ul>",
+              "</section></body></html>"]
+    return atomic_write_text(Path(out), "\n".join(parts))
+
+
+def write_campaign_report(points, out: str | os.PathLike,
+                          settings: ReleaseSettings = ReleaseSettings(), *,
+                          parameters=None, title: str = "J across a campaign") -> Path:
+    """Write the campaign page: J against each swept parameter, with intervals.
+
+    Parameters
+    ----------
+    points : iterable of (mapping, sequence of run dirs)
+        Parameter values of each point (e.g. ``{"youngs_modulus_pa": 1e7}``) and its runs.
+    parameters : sequence of str, optional
+        Parameters to plot J against (default: every parameter that takes ≥ 2 values).
+    """
+    camp = campaign_closure(points, settings)
+    names = []
+    for p in camp.points:
+        names += [k for k in p.parameters if k not in names]
+    if parameters is None:
+        parameters = [k for k in names
+                      if len({repr(p.parameters.get(k)) for p in camp.points
+                              if k in p.parameters}) >= 2]
+    parts = [f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>{html.escape(title)}"
+             f"</title><style>{_CSS}</style></head><body><h1>{html.escape(title)}</h1>",
+             '<p class="note">Each point pools the release phases of its runs '
+             '(validation/closure.py); intervals resample whole release events.</p>']
+    for name in parameters:
+        parts += [f'<section id="sweep-{html.escape(name)}"><h2>J against '
+                  f'{html.escape(name)}</h2>', _img(campaign_figure(camp, name),
+                                                    f"J against {name}"), "</section>"]
+    rows = []
+    for p in camp.points:
+        r = p.result
+        rows.append([_fmt(p.parameters[k]) if k in p.parameters else "—" for k in names] +
+                    ([_fmt(r.j_closure), _ci(r.j_ci), _fmt(r.r2, 3), _fmt(r.r2_isotonic, 3),
+                      str(r.n_runs), str(r.n_events), _fmt(r.runs_test.p_value, 3), ""]
+                     if r else ["—"] * 7 + [html.escape(p.error)]))
+    parts += ['<section id="points"><h2>Points</h2>',
+              _table(rows, (*names, "J", "95 %", "R²", "R² monotone", "runs", "events",
+                            "runs χ² p", "error"), left=len(names)),
+              "</section></body></html>"]
+    return atomic_write_text(Path(out), "\n".join(parts))
