@@ -743,6 +743,9 @@ class ReleaseSettings:
         require_range("n_bootstrap", self.n_bootstrap, 100, 1_000_000)
         require_range("confidence", self.confidence, 0.5, 1.0, hi_open=True)
 
+    def to_mapping(self) -> dict:
+        return _mapping(self)
+
     @property
     def guard(self) -> int:
         return self.window_samples // 2 + self.guard_samples
@@ -817,6 +820,13 @@ class ReleaseSamples:
     @property
     def n_events(self) -> int:
         return int(self.event_run.size)
+
+    def to_mapping(self) -> dict:
+        """Counts and the event table (the sample arrays are left out)."""
+        return {"n_samples": self.n, "n_events": self.n_events,
+                "n_phases": int(np.unique(self.phase).size) if self.n else 0,
+                "event_run": _mapping(self.event_run), "event_cycle": _mapping(self.event_cycle),
+                "runs": list(self.runs)}
 
     def select(self, keep_events) -> "ReleaseSamples":
         """The samples of the given events (renumbered 0..)."""

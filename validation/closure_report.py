@@ -132,7 +132,16 @@ def closure_figures(res: SlabClosureResult, pooled: SlabClosureResult | None = N
     ax.legend(fontsize=8, loc="upper left")
     figs["scatter"] = _png(fig)
 
-    fig, axes = plt.subplots(1, 2, figsize=(11, 3.6), gridspec_kw={"width_ratios": [3, 1]})
+    fig, axes = plt.subplots(1, 3, figsize=(12, 3.6),
+                             gridspec_kw={"width_ratios": [3, 1, 1.6]})
+    ax = axes[2]        # J per cycle against the cycle's drive: a drive-dependent J shows
+    j = np.array([g.j_closure for g in res.per_event])
+    e = 1.96 * np.array([g.j_se for g in res.per_event])
+    ax.axhspan(res.j_ci[0], res.j_ci[1], color="r", alpha=0.15)
+    ax.errorbar([g.mean_drive_m_s2 for g in res.per_event], j, yerr=np.nan_to_num(e),
+                fmt="o", ms=4, capsize=2)
+    ax.set_xlabel("cycle's mean g_eff [m/s²]")
+    ax.set_ylabel("J of the cycle")
     for ax, groups, name in ((axes[0], res.per_event, "release event (run, cycle)"),
                              (axes[1], res.per_run, "run")):
         j = np.array([g.j_closure for g in groups])

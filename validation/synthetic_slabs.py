@@ -44,7 +44,9 @@ is a *piston* standing for the outlet: its motion is prescribed. Each cycle c:
    bed then rests until the next cycle.
 
 Integration: symplectic Euler at ``integration_step_s`` (the closure's fastest time,
-√(h/(J g c)) ≈ 0.4 ms for 0.5 mm slabs, is resolved by ≫ 10 steps), recorded every
+√(h/(J g c)) ≈ 0.4 ms for 0.5 mm slabs, and the Darcy and blockage times, ≳ 0.15 ms, are
+resolved by ≳ 40 steps; the recorded velocity is v at the recorded time, half a step
+behind the scheme's), recorded every
 ``sample_interval_s``. Slabs whose centroid passes the cone top (z > L) lose beads
 (``slab_count`` drops) and are invalid from then on.
 
@@ -104,7 +106,7 @@ class SyntheticSlabParams:
     blockage_speed_m_s: float = 25.0
     blockage_time_s: float = 0.15e-3    # τ_b
     tail_s: float = 1.0e-3
-    integration_step_s: float = 2.0e-6
+    integration_step_s: float = 4.0e-6
     sample_interval_s: float = 20.0e-6
     grain_density_kg_m3: float = GRAIN_DENSITY_KG_M3
     tube_radius_m: float = TUBE_RADIUS_M
@@ -260,7 +262,8 @@ def _integrate(params: SyntheticSlabParams):
         a[-1] = 0.0                       # the piston: its speed is prescribed below
         if step % every == 0 and r < n_rec:
             rec_t[r] = t
-            rec["z"][r], rec["v"][r], rec["a"][r] = z, v, a
+            # symplectic Euler's v_n leads z_n by half a step: record v at t_n
+            rec["z"][r], rec["v"][r], rec["a"][r] = z, v + 0.5 * a * dt, a
             rec["pz"][r], rec["c"][r] = pz, c
             rec["in_closure"][r] = (mode == 0) & (k >= 0) & (tau < p.open_s) & (v > 0)
             rec_pout[r] = p_out
