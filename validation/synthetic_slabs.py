@@ -73,7 +73,7 @@ from continuum.validate import require_positive, require_range
 
 from .slabs import Slabs
 
-__all__ = ["SyntheticSlabParams", "synthetic_slabs", "cycle_schedule"]
+__all__ = ["SyntheticSlabParams", "synthetic_slabs", "cycle_schedule", "binned_fields"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -341,3 +341,46 @@ def synthetic_slabs(params: SyntheticSlabParams | None = None, **overrides) -> S
                  tag_time_s=float(t[0]), p0_pa=p.p0_pa, tube_radius_m=p.tube_radius_m,
                  grain_density_kg_m3=p.grain_density_kg_m3, section_length_m=p.section_length_m,
                  gravity_m_s2=GRAVITY_M_S2, extra=extra)
+
+
+def binned_fields(slabs: Slabs, bin_width_m: float = 0.5e-3):
+    """The Eulerian view of a slab record: fixed bins of c, v, p (a ``Fields``).
+
+    Each slab's grain volume is spread uniformly between the midpoints to its neighbours'
+    centroids; c is the grain volume in a bin over the bin's tube volume, v the
+    grain-volume-weighted slab velocity, and p is ∂p/∂z (interpolated from the centroids)
+    integrated down from p₀ at the top. This is what a binned run file would hold for the
+    same motion, so the pooled Eulerian regression can be run on the same data.
+    """
+    from .fields import Fields
+    L = slabs.section_length_m
+    nz = int(round(L / bin_width_m))
+    edges = np.linspace(0.0, L, nz + 1)
+    z = slabs.depth_m
+    mid = 0.5 * (z[:, 1:] + z[:, :-1])
+    lo = np.concatenate([2 * z[:, :1] - mid[:, :1], mid], axis=1)
+    hi = np.concatenate([mid, 2 * z[:, -1:] - mid[:, -1:]], axis=1)
+    dens = slabs.volume_m3[None, :] / (hi - lo)                      # grain volume per m
+    ov = np.clip(np.minimum(hi[:, :, None], edges[None, None, 1:])
+                 - np.maximum(lo[:, :, None], edges[None, None, :-1]), 0.0, None)
+    vol = ov * dens[:, :, None]                                      # (nt, ns, nz)
+    area = math.pi * slabs.tube_radius_m ** 2
+    grain = vol.sum(axis=1)
+    c = grain / (area * np.diff(edges)[None, :])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        v = np.where(grain > 0, (vol * slabs.velocity_m_s[:, :, None]).sum(axis=1) / grain,
+                     0.0)
+    centres = 0.5 * (edges[1:] + edges[:-1])
+    pz = np.array([np.interp(centres, z[i], slabs.pressure_gradient_pa_m[i])
+                   for i in range(slabs.nt)])
+    p = slabs.p0_pa + np.concatenate(
+        [0.5 * pz[:, :1] * centres[0],
+         0.5 * pz[:, :1] * centres[0] + np.cumsum(0.5 * (pz[:, 1:] + pz[:, :-1])
+                                                  * np.diff(centres)[None, :], axis=1)],
+        axis=1)
+    return Fields(time_s=slabs.time_s, z_m=centres, particle_fraction=np.clip(c, 0.0, 1.0),
+                  grain_velocity_m_s=v, pressure_pa=p, probe_z_m=np.array([0.5 * L]),
+                  outlet_open_time_s=slabs.outlet_open_time_s, bin_width_m=L / nz,
+                  p0_pa=slabs.p0_pa, tube_radius_m=slabs.tube_radius_m,
+                  grain_density_kg_m3=slabs.grain_density_kg_m3, section_length_m=L,
+                  outlet_z_m=L, summary={"engine": "binned synthetic slabs"})

@@ -5,10 +5,11 @@ import warnings
 import numpy as np
 import pytest
 
-from validation.closure import (ReleaseSettings, campaign_closure, isotonic_closure,
-                                pooled_slab_regression, slab_closure, slab_stability)
+from validation.closure import (ClosureSettings, ReleaseSettings, campaign_closure,
+                                extract_closure, isotonic_closure, pooled_slab_regression,
+                                slab_closure, slab_stability)
 from validation.slabs import save_slabs
-from validation.synthetic_slabs import SyntheticSlabParams, synthetic_slabs
+from validation.synthetic_slabs import SyntheticSlabParams, binned_fields, synthetic_slabs
 
 FAST = ReleaseSettings(n_bootstrap=1000)
 
@@ -60,6 +61,14 @@ def test_pooled_regression_over_all_phases_fails_on_the_same_slabs():
     biased = not (pooled.j_ci[0] <= 450.0 <= pooled.j_ci[1])
     assert biased or pooled.r2 < 0.1, (pooled.j_closure, pooled.j_ci, pooled.r2)
     assert abs(pooled.j_closure / 450.0 - 1.0) > 0.3
+
+
+def test_todays_eulerian_regression_fails_on_the_binned_slabs():
+    # the same motion binned into fields.npz form, through the pooled Eulerian estimator
+    fields = binned_fields(synthetic_slabs(seed=4))
+    res = extract_closure(fields, ClosureSettings(n_bootstrap=300))
+    assert not (res.j_ci[0] <= 450.0 <= res.j_ci[1]) or res.r2 < 0.1
+    assert res.r2 < 0.1 and abs(res.j_closure / 450.0 - 1.0) > 0.3
 
 
 def test_several_runs_pool_consistently_and_stably():
