@@ -841,7 +841,8 @@ class ReleaseSamples:
             self, acceleration_m_s2=self.acceleration_m_s2[m], deficit=self.deficit[m],
             drive_m_s2=self.drive_m_s2[m], velocity_m_s=self.velocity_m_s[m],
             time_s=self.time_s[m], progress=self.progress[m], slab=self.slab[m],
-            event=remap[self.event[m]], phase=new_phase, regressor_noise_var=self.noise_var[m], event_run=self.event_run[keep_events],
+            event=remap[self.event[m]], phase=new_phase, regressor_noise_var=self.noise_var[m],
+            event_run=self.event_run[keep_events],
             event_cycle=self.event_cycle[keep_events], phase_end_reason=reasons)
 
     @staticmethod
@@ -1507,7 +1508,8 @@ def fit_release(samples: ReleaseSamples, settings: ReleaseSettings = ReleaseSett
     for reason in samples.phase_end_reason:
         counts[reason] = counts.get(reason, 0) + 1
     return SlabClosureResult(
-        j_closure=J - b, j_uncorrected=J, j_se=math.hypot(se, 0.5 * b), j_ci=ci, j_ci_percentile=pct, interval=settings.interval,
+        j_closure=J - b, j_uncorrected=J, j_se=math.hypot(se, 0.5 * b), j_ci=ci,
+        j_ci_percentile=pct, interval=settings.interval,
         confidence=settings.confidence, r2=r2, r2_isotonic=r2_iso, r2_cv_linear=cv_l,
         r2_cv_isotonic=cv_i, smoothing_bias=float(smoothing_bias), n_samples=samples.n,
         n_phases=int(np.unique(samples.phase).size), n_events=samples.n_events,

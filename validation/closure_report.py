@@ -205,7 +205,8 @@ def _verdict(res: SlabClosureResult, stab: SlabStability | None) -> str:
                  f'criterion (excludes zero, half-width ≤ 25 %).</p>')
     if math.isfinite(res.runs_test.p_value):
         ok = res.runs_test.p_value > 0.05
-        lines.append(f'<p class="{"ok" if ok else "warn"}">Runs {"consistent" if ok else "inconsistent"}'
+        word = "consistent" if ok else "inconsistent"
+        lines.append(f'<p class="{"ok" if ok else "warn"}">Runs {word}'
                      f': χ² = {_fmt(res.runs_test.statistic, 3)} for {res.runs_test.dof} dof, '
                      f'p = {_fmt(res.runs_test.p_value, 2)}.</p>')
     worst = min(res.dependence, key=lambda d: d.constancy.p_value
@@ -222,7 +223,8 @@ def _verdict(res: SlabClosureResult, stab: SlabStability | None) -> str:
         better = res.r2_cv_isotonic > res.r2_cv_linear + 0.02
         lines.append(f'<p class="{"warn" if better else "ok"}">Held-out R²: linear '
                      f'{_fmt(res.r2_cv_linear, 3)}, monotone {_fmt(res.r2_cv_isotonic, 3)} — '
-                     f'{"the monotone form predicts held-out events better" if better else "the linear form suffices"}.</p>')
+                     + ("the monotone form predicts held-out events better" if better
+                        else "the linear form suffices") + ".</p>")
     if stab is not None:
         moved = [r.change for r in stab.rows if not r.within_interval]
         lines.append(f'<p class="{"warn" if moved else "ok"}">Stability: '
@@ -287,7 +289,8 @@ def write_closure_report(runs, out: str | os.PathLike,
     figs = closure_figures(res, pooled)
     parts = [f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>{html.escape(title)}"
              f"</title><style>{_CSS}</style></head><body><h1>{html.escape(title)}</h1>",
-             '<p class="note">Closure (SPEC §4.10): a ≡ dv/dt = J (c_max − c)(g − ∂p/∂z/(ρc)), '
+             '<p class="note">Closure (SPEC §4.10): a ≡ dv/dt = '
+             'J (c_max − c)(g − ∂p/∂z/(ρc)), '
              'z down. Lagrangian slabs: a is the slab\'s material acceleration, c_max − c = '
              'c_ref (1 − H_ref/H) from the spacing of its neighbours\' centroids, the drive from '
              'the exact air force. Fitted only on release phases (validation/closure.py '

@@ -22,13 +22,14 @@ is a *piston* standing for the outlet: its motion is prescribed. Each cycle c:
    E = 1e7 Pa); a held slab has a = 0 while its deficit opens. The closure's own response
    to the piston is slower than that front and sharp: its deficit falls by ×3–10 per slab
    ahead of the flow, so merging slabs in pairs does not preserve J on this column (a
-   resolution limit the stability table is there to show). The air is imposed, not solved: the outlet pressure
+   resolution limit the stability table is there to show). The air is imposed, not solved:
+   the outlet pressure
    p_out(t) = p₀ − Δp_c while the outlet is open (a suction whose amplitude Δp_c varies from
    cycle to cycle, so the drive g_eff varies) relaxes to p₀ over ``suction_length_m`` above
    the outlet, p = p₀ + (p_out − p₀) exp(−(L − z)/ℓ), plus the Darcy gradient of grains
    slipping through air that moves with the outlet flow (SPEC §4.3 with q_a = (1 − c) V_out):
-   ∂p/∂z += (η_a/K)(1 − c)(v − V_out). Without that drag the closure alone amplifies without
-   bound (the upper slabs, whose deficit the lower ones have opened, outrun them); with it a
+   ∂p/∂z += (η_a/K)(1 − c)(v − V_out). Without that drag the closure alone amplifies
+   without bound (the upper slabs, whose deficit the lower ones have opened, outrun them); with it a
    slab saturates at v − V_out ≈ ρ c g_eff K/(η_a (1 − c)), a few cm/s, as in the DEM.
    (``deficit_power`` n ≠ 1 replaces J d by J d₀ (d/d₀)ⁿ: a closure of another form, for
    testing that the estimator shows a wrong form.)
@@ -121,8 +122,9 @@ class SyntheticSlabParams:
     def __post_init__(self):
         for name in ("section_length_m", "j_closure", "period_s", "open_s", "outlet_speed_m_s",
                      "outlet_ramp_s", "suction_length_m", "stick_slip_period_s",
-                     "blockage_speed_m_s", "blockage_time_s", "outlet_limit_time_s", "integration_step_s",
-                     "sample_interval_s", "darcy_resistance_pa_s_m2", "grain_density_kg_m3", "tube_radius_m", "p0_pa",
+                     "blockage_speed_m_s", "blockage_time_s", "outlet_limit_time_s",
+                     "integration_step_s", "sample_interval_s", "darcy_resistance_pa_s_m2",
+                     "grain_density_kg_m3", "tube_radius_m", "p0_pa",
                      "takeover_min_s", "tail_s"):
             require_positive(name, getattr(self, name))
         require_range("n_slabs", self.n_slabs, 5, 10_000)
@@ -273,7 +275,8 @@ def _integrate(params: SyntheticSlabParams):
         v[-1] = v_piston
         z = z + v * dt
         if np.any(np.diff(z) <= 0):
-            raise RuntimeError(f"synthetic slabs crossed at t={t:.6g}: v max {v.max():.3g}, mode {mode.tolist()}")
+            raise RuntimeError(f"synthetic slabs crossed at t = {t:.6g} s (v max "
+                               f"{v.max():.3g} m/s): reduce the step or the speeds")
     n = r
     out = {k: x[:n] for k, x in rec.items()}
     out.update(t=rec_t[:n], p_out=rec_pout[:n], c_ref=c_ref, thick=thick, sched=sched)
