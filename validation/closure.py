@@ -802,6 +802,7 @@ class ReleaseSamples:
     phase_end_reason: tuple = ()     # per phase: why it ended (module docstring)
     runs: tuple = ()                 # sources
     regressor_noise_var: np.ndarray | None = None   # (n,) variance of X's noise, (m/s²)²
+    cycles_without_rest: int = 0     # moving stretches skipped: no rest to take H_ref from
 
     @property
     def noise_var(self) -> np.ndarray:
@@ -824,6 +825,7 @@ class ReleaseSamples:
     def to_mapping(self) -> dict:
         """Counts and the event table (the sample arrays are left out)."""
         return {"n_samples": self.n, "n_events": self.n_events,
+                "cycles_without_rest": self.cycles_without_rest,
                 "n_phases": int(np.unique(self.phase).size) if self.n else 0,
                 "event_run": _mapping(self.event_run), "event_cycle": _mapping(self.event_cycle),
                 "runs": list(self.runs)}
@@ -870,7 +872,8 @@ class ReleaseSamples:
                               event_run=np.concatenate(ev_run),
                               event_cycle=np.concatenate(ev_cycle),
                               phase_end_reason=tuple(reasons), runs=tuple(runs),
-                              regressor_noise_var=np.concatenate(nv))
+                              regressor_noise_var=np.concatenate(nv),
+                              cycles_without_rest=sum(p.cycles_without_rest for p in parts))
 
 
 def _uniform_slabs(slabs):
@@ -915,6 +918,7 @@ class _Terms:
     sigma_a: float
     v_on: float
     sigma_d: float = 0.0   # deficit noise, from the rest stretches
+    skipped: int = 0       # moving stretches without a rest before them
 
 
 def _slab_terms(slabs, settings: ReleaseSettings, window: int | None = None,
@@ -963,14 +967,18 @@ def _slab_terms(slabs, settings: ReleaseSettings, window: int | None = None,
                 merged[-1] = (merged[-1][0], s1)
             else:
                 merged.append((s0, s1))
-        cycles, prev_end = [], 0
+        cycles, prev_end, skipped = [], 0, 0
         for m0, m1 in merged:
             ref1 = m0 - h - settings.gap
             ref0 = max(prev_end + h, ref1 - settings.reference_samples)
             if ref1 - ref0 >= 1:
                 cycles.append((int(ref0), int(ref1), int(m0), int(m1)))
+            else:
+                skipped += 1
             prev_end = m1
         cycles = tuple(cycles)
+    else:
+        skipped = 0
     d = np.full(H.shape, np.nan)
     tag_ref = None
     for i, (r0, r1, m0, m1) in enumerate(cycles):
@@ -993,7 +1001,7 @@ def _slab_terms(slabs, settings: ReleaseSettings, window: int | None = None,
         g = drive_m_s2(slabs, particle_fraction=c, source="gradient")
     g = sg(g, w, 2, axis=0, mode="interp")
     return _Terms(v=v_s, a=a, d=d, g=g, usable=ok, cycles=cycles, sigma_v=sigma_v,
-                  sigma_a=sigma_a, v_on=v_on, sigma_d=sigma_d)
+                  sigma_a=sigma_a, v_on=v_on, sigma_d=sigma_d, skipped=skipped)
 
 
 def _erode_time(mask, n):
@@ -1107,7 +1115,8 @@ def _samples_from(terms: _Terms, slabs, phases, run: int = 0, source: str = "",
                           event_run=np.full(len(cycles_used), run),
                           event_cycle=np.asarray(cycles_used, dtype=int),
                           phase_end_reason=tuple(p[4] for p in phases), runs=(source,),
-                          regressor_noise_var=cat["g"] ** 2 * terms.sigma_d ** 2)
+                          regressor_noise_var=cat["g"] ** 2 * terms.sigma_d ** 2,
+                          cycles_without_rest=terms.skipped)
 
 
 def release_samples(slabs, settings: ReleaseSettings = ReleaseSettings(), run: int = 0,
@@ -1233,6 +1242,7 @@ class SlabClosureResult:
     events_test: ConsistencyTest
     dependence: tuple
     phase_end_counts: dict
+    cycles_without_rest: int = 0   # moving stretches skipped (no rest before them)
     samples: ReleaseSamples | None = None
     settings: ReleaseSettings = ReleaseSettings()
     alt_samples: ReleaseSamples | None = None   # the samples at the narrower window
@@ -1516,7 +1526,8 @@ def fit_release(samples: ReleaseSamples, settings: ReleaseSettings = ReleaseSett
         n_runs=int(runs.size), cluster_unit=cluster_unit, isotonic_deficit=ds,
         isotonic_phi=phi, per_run=tuple(per_run), per_event=tuple(per_event),
         runs_test=runs_test, events_test=events_test, dependence=dependence,
-        phase_end_counts=counts, samples=samples if keep_samples else None, settings=settings)
+        phase_end_counts=counts, cycles_without_rest=samples.cycles_without_rest,
+        samples=samples if keep_samples else None, settings=settings)
 
 
 def _as_slabs_list(runs):

@@ -248,6 +248,7 @@ def _summary_rows(res: SlabClosureResult):
             ("runs / release events / phases / samples",
              f"{res.n_runs} / {res.n_events} / {res.n_phases} / {res.n_samples}"),
             ("resampled unit", res.cluster_unit),
+            ("moving stretches skipped (no rest before them)", str(res.cycles_without_rest)),
             ("phase ends", ", ".join(f"{k}: {v}" for k, v in
                                      sorted(res.phase_end_counts.items())))]
 

@@ -1,5 +1,6 @@
 """validation/closure.py release phases: J is recovered from a slab column integrated with a
 known J (validation/synthetic_slabs.py), and the phase-blind regression is not (SPEC §4.10)."""
+import json
 import warnings
 
 import numpy as np
@@ -87,9 +88,11 @@ def test_several_runs_pool_consistently_and_stably():
     # no dependence on drive, velocity or phase where the closure is linear by construction
     for dep in res.dependence:
         assert dep.constancy.p_value > 0.001, dep.variable
-    mapping = res.to_mapping()
+    mapping = json.loads(json.dumps(res.to_mapping(), allow_nan=False))
     assert mapping["n_runs"] == 3 and len(mapping["per_event"]) == res.n_events
-    assert stab.to_mapping()["rows"][0]["change"] == "time stride ×2"
+    assert mapping["cycles_without_rest"] == 0
+    assert json.loads(json.dumps(stab.to_mapping(), allow_nan=False))["rows"][0]["change"] \
+        == "time stride ×2"
 
 
 def test_a_closure_of_another_form_is_shown():
