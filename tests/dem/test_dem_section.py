@@ -183,7 +183,9 @@ def test_janssen_screening_with_sliding_wall(tmp_path):
     s = run_section(cfg, tmp_path, use_cache=False)
     st = s["settled"]
     loads = np.array([float(r["base_load_n"]) for r in csv.DictReader(open(tmp_path / "outlet_flow.csv"))])
-    assert loads[1] > 0.9 * st["bed_weight_n"]              # before sliding: ≈ full weight
+    # before sliding: ≈ the full weight (wall friction not mobilised); measured over 5 seeds
+    # 0.909–1.004 of it, mean 0.936, sd 0.04 (0.909 at this seed): mean − 2 sd
+    assert loads[1] > 0.85 * st["bed_weight_n"]
     ratio = st["apparent_mass_ratio"]                        # end of the sliding stage
     # measured over 5 seeds (12345, 1–4): ratio 0.313–0.386, mean 0.336, sd 0.029; K_J
     # 0.511–0.656, mean 0.608, sd 0.056 (one bed in five packs looser at the wall). Screened
