@@ -72,6 +72,14 @@ g_eff = g + F_air/M from the exact air force (``drive="force"``) or g − ∂p/�
 *Cycles.* A cycle is a maximal stretch in which some usable slab moves, |v| > 5 σ_v (gaps
 shorter than a window joined). Its rest reference H_ref,k is the mean spacing over up to
 ``reference_samples`` rest samples ending two windows before the first motion.
+When the outlet pressure is forced (``cycles="forcing"``, or ``"auto"`` on a record whose
+outlet pressure falls by more than half its range at least twice), the cycles are the
+forcing's instead: each starts at the outlet's opening or at a fall of the outlet pressure
+(suction begins: the drive steps up) and runs to the next such instant; its reference is
+the held state just before it, the ``reference_samples`` samples ending half a window
+before the step. Why: a forced column held by injection creeps (|v| of a few 5 σ_v while the
+outlet is held), so motion alone merges every cycle into one and finds no rest; the step
+of the drive is known exactly, and the bed it releases is the one the injection held.
 Why two windows: the 5 σ crossing lags the true onset; a reference taken after the outlet
 has started already holds part of the deficit and biases J up. Why per cycle
 (``reference="cycle"``): after a blockage the bed re-settles; a bed at rest is, by
@@ -147,7 +155,8 @@ __all__ = ["ClosureSettings", "ClosureResult", "extract_closure", "isotonic_regr
            "ConsistencyTest", "Dependence", "SlabStability", "StabilityRow", "CampaignPoint",
            "CampaignClosure", "release_samples", "moving_samples", "release_mask",
            "fit_release", "isotonic_closure", "j_dependence", "slab_closure",
-           "pooled_slab_regression", "slab_stability", "campaign_closure"]
+           "pooled_slab_regression", "slab_stability", "campaign_closure", "forcing_cycles",
+           "opening_cycle", "DEM_RELEASE_SETTINGS"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -695,6 +704,16 @@ class ReleaseSettings:
         (None → half a window + 1).
     min_phase_samples : int
         Shortest phase kept (samples).
+    cycles : {"auto", "motion", "forcing", "opening"}
+        Cycles from the slabs' motion, from the outlet forcing, or the outlet's opening alone
+        (the one release from the plugged rest, to the first change of the forcing; module
+        docstring).
+    phase_end : {"rules", "velocity_peak"}
+        End a phase by the three cuts of the module docstring, or at the slab's largest speed
+        in the cycle (the speed stops growing; only the slab leaving cuts earlier). The
+        second is the rule for DEM records: their a is noisy from the first sample (the
+        skeleton's elastic release), so "a below a fraction of its peak so far" fires in
+        the first milliseconds.
     reference : {"cycle", "tag"}
         Rest spacing H_ref from the rest just before each release, or from the rest before the
         first one.
@@ -713,6 +732,8 @@ class ReleaseSettings:
     takeover_samples: int | None = None
     min_phase_samples: int = 5
     start_guard_samples: int | None = None
+    cycles: str = "auto"
+    phase_end: str = "rules"
     reference: str = "cycle"
     reference_samples: int = 10
     reference_gap_samples: int | None = None
@@ -734,7 +755,9 @@ class ReleaseSettings:
         if self.takeover_samples is not None:
             require_range("takeover_samples", self.takeover_samples, 2, 10_000)
         require_range("min_phase_samples", self.min_phase_samples, 3, 10_000)
+        require_choice("cycles", self.cycles, ("auto", "motion", "forcing", "opening"))
         require_choice("reference", self.reference, ("cycle", "tag"))
+        require_choice("phase_end", self.phase_end, ("rules", "velocity_peak"))
         require_range("reference_samples", self.reference_samples, 1, 100_000)
         if self.reference_gap_samples is not None:
             require_range("reference_gap_samples", self.reference_gap_samples, 0, 100_000)
@@ -763,6 +786,15 @@ class ReleaseSettings:
     @property
     def takeover(self) -> int:
         return self.takeover_samples or self.window_samples // 2 + 1
+
+
+# What a DEM run is analysed with: the release from the plugged rest (a bed whose contacts
+# carry its weight, the closure's static packing), ended at each slab's largest speed — a
+# DEM record's a is noisy from its first sample, and the releases that follow an air-held
+# stop start with a ≈ Δg_eff at zero deficit (the closure's form does not hold there; the
+# forced cycles are fitted beside it with ``cycles="forcing"`` to show it).
+DEM_RELEASE_SETTINGS = ReleaseSettings(window_samples=11, cycles="opening",
+                                       phase_end="velocity_peak")
 
 
 def _mapping(obj):
@@ -958,6 +990,18 @@ def _slab_terms(slabs, settings: ReleaseSettings, window: int | None = None,
     else:
         sigma_v, sigma_a = rest
     v_on = max(settings.rest_sigma * sigma_v, 1e-7)
+    skipped = 0
+    if cycles is None and settings.cycles == "opening":
+        cycles = opening_cycle(slabs, h, settings.reference_samples)
+        if not cycles:
+            raise ParameterError("cycles", "opening", "a record that starts at rest before the "
+                                 "outlet opens")
+    if cycles is None and settings.cycles in ("auto", "forcing"):
+        cycles = forcing_cycles(slabs, h, settings.reference_samples)
+        if not cycles and settings.cycles == "forcing":
+            raise ParameterError("cycles", "forcing", "a record whose outlet pressure is forced "
+                                 "(it falls by more than half its range at least twice)")
+        cycles = cycles or None
     if cycles is None:
         moving = np.any(ok & (np.abs(v_s) > v_on), axis=1)
         spans = _runs_of(moving)
@@ -977,8 +1021,6 @@ def _slab_terms(slabs, settings: ReleaseSettings, window: int | None = None,
                 skipped += 1
             prev_end = m1
         cycles = tuple(cycles)
-    else:
-        skipped = 0
     d = np.full(H.shape, np.nan)
     tag_ref = None
     for i, (r0, r1, m0, m1) in enumerate(cycles):
@@ -1002,6 +1044,54 @@ def _slab_terms(slabs, settings: ReleaseSettings, window: int | None = None,
     g = sg(g, w, 2, axis=0, mode="interp")
     return _Terms(v=v_s, a=a, d=d, g=g, usable=ok, cycles=cycles, sigma_v=sigma_v,
                   sigma_a=sigma_a, v_on=v_on, sigma_d=sigma_d, skipped=skipped)
+
+
+def forcing_cycles(slabs, half_window: int, reference_samples: int) -> tuple:
+    """Cycles (ref0, ref1, start, end) of a forced record (module docstring), or () when the
+    outlet pressure is not forced: a start at the opening and at every fall of the outlet
+    pressure by more than half its range after it; its reference ends half a window before."""
+    p = np.asarray(slabs.outlet_pressure_pa, dtype=float)
+    t = slabs.time_s
+    span = float(np.max(p) - np.min(p)) if p.size else 0.0
+    if span <= 0.0:
+        return ()
+    falls = np.flatnonzero(np.diff(p) < -0.5 * span) + 1
+    if falls.size < 2:
+        return ()
+    starts = list(falls)
+    if math.isfinite(slabs.outlet_open_time_s):
+        opening = int(np.searchsorted(t, slabs.outlet_open_time_s))
+        if opening < starts[0] - half_window:
+            starts.insert(0, opening)
+    out, prev = [], 0
+    for i, m0 in enumerate(starts):
+        m1 = starts[i + 1] if i + 1 < len(starts) else t.size
+        ref1 = m0 - half_window
+        ref0 = max(prev, ref1 - reference_samples)
+        if ref1 - ref0 >= 1:
+            out.append((int(ref0), int(ref1), int(m0), int(m1)))
+        prev = m0
+    return tuple(out)
+
+
+def opening_cycle(slabs, half_window: int, reference_samples: int) -> tuple:
+    """The one cycle (ref0, ref1, start, end) of the release from the plugged rest: from the
+    outlet's opening to the first change of the outlet pressure after it (or the record's
+    end), its reference the rest before the opening; () when the record starts open."""
+    t = slabs.time_s
+    if not math.isfinite(slabs.outlet_open_time_s):
+        return ()
+    m0 = int(np.searchsorted(t, slabs.outlet_open_time_s))
+    ref1 = m0 - half_window
+    ref0 = max(0, ref1 - reference_samples)
+    if ref1 - ref0 < 1:
+        return ()
+    p = np.asarray(slabs.outlet_pressure_pa, dtype=float)
+    span = float(np.max(p) - np.min(p)) if p.size else 0.0
+    changes = np.flatnonzero(np.abs(np.diff(p)) > 0.25 * span)[1:] + 1 if span > 0 else []
+    changes = [c for c in changes if c > m0 + half_window]
+    m1 = int(changes[0]) if changes else t.size
+    return ((int(ref0), int(ref1), m0, m1),)
 
 
 def _erode_time(mask, n):
@@ -1056,6 +1146,12 @@ def release_mask(terms: _Terms, settings: ReleaseSettings, j_scale: float | None
             left = ~ok[s0:]
             reasons = (("speed stopped growing", stalled), ("outlet took over", takeover),
                        ("slab left the tube", left))
+            if settings.phase_end == "velocity_peak":
+                lim = np.flatnonzero(left)
+                top = int(lim[0]) if lim.size else len(v) - s0
+                peak_at = int(np.argmax(v[s0:s0 + top])) if top > 0 else 0
+                reasons = (("speed stopped growing", np.arange(len(v) - s0) >= peak_at),
+                           ("slab left the tube", left))
             first, reason = len(v) - s0, "cycle ended"
             for name, flag in reasons:
                 idx = np.flatnonzero(flag)
@@ -1064,7 +1160,7 @@ def release_mask(terms: _Terms, settings: ReleaseSettings, j_scale: float | None
             stop = s0 + first - settings.guard
             if stop - back < settings.min_phase_samples:
                 continue
-            if j_scale is None:
+            if j_scale is None and settings.phase_end == "rules":
                 if np.max(a[s0:stop]) <= a_sig:     # it never accelerated beyond the noise
                     continue
             elif np.max(X[s0:stop]) <= x_sig:       # a cut on X, not on a: unbiased
@@ -1423,9 +1519,11 @@ def _cv_r2(samples: ReleaseSamples, n_folds: int = 10):
 def j_dependence(samples: ReleaseSamples, variable: str, n_bins: int = 5,
                  pooled: float | None = None, errors=None) -> Dependence:
     """J in ``n_bins`` quantile bins of ``variable`` ("drive", "velocity", "deficit",
-    "progress"), clusters = events; χ² of constancy and a weighted linear trend."""
+    "progress", "slab" — the slab's index, top to bottom: its depth), clusters = events; χ² of
+    constancy and a weighted linear trend."""
     values = {"drive": samples.drive_m_s2, "velocity": samples.velocity_m_s,
-              "deficit": samples.deficit, "progress": samples.progress}
+              "deficit": samples.deficit, "progress": samples.progress,
+              "slab": samples.slab.astype(float)}
     if variable not in values:
         raise ParameterError("variable", variable, f"one of {', '.join(values)}")
     x = values[variable]
@@ -1513,7 +1611,7 @@ def fit_release(samples: ReleaseSamples, settings: ReleaseSettings = ReleaseSett
     runs_test = _chi2([p.j_closure for p in per_run], [p.j_se for p in per_run], J)
     events_test = _chi2([p.j_closure for p in per_event], [p.j_se for p in per_event], J)
     dependence = tuple(j_dependence(samples, v, pooled=J, errors=errors)
-                       for v in ("drive", "velocity", "deficit", "progress"))
+                       for v in ("drive", "velocity", "deficit", "progress", "slab"))
     counts = {}
     for reason in samples.phase_end_reason:
         counts[reason] = counts.get(reason, 0) + 1

@@ -159,7 +159,7 @@ def closure_figures(res: SlabClosureResult, pooled: SlabClosureResult | None = N
 
     fig, axes = plt.subplots(1, len(res.dependence), figsize=(11, 3.0), sharey=True)
     units = {"drive": "g_eff [m/s²]", "velocity": "v [m/s]", "deficit": "c_max − c",
-             "progress": "phase progress"}
+             "progress": "phase progress", "slab": "slab (depth, top to bottom)"}
     for ax, dep in zip(np.atleast_1d(axes), res.dependence):
         j = np.array([b.j_closure for b in dep.bins])
         e = 1.96 * np.array([b.j_se for b in dep.bins])

@@ -303,6 +303,47 @@ h2{border-bottom:2px solid #446;margin-top:1.6em}.note{color:#555;font-size:13px
 .err{color:#a00}"""
 
 
+def _release_section(fields: Fields) -> list[str]:
+    """The release-phase J on Lagrangian slabs (validation/closure.py), when the run wrote
+    ``slabs.npz``: its key numbers here, the full page as ``closure.html`` beside the report."""
+    if not fields.source:
+        return []
+    run_dir = Path(fields.source).parent
+    if not (run_dir / "slabs.npz").exists():
+        return []
+    from continuum.validate import ParameterError
+    from .closure import DEM_RELEASE_SETTINGS, slab_closure
+    from .closure_report import write_closure_report
+    from .slabs import SlabsError
+    out = ["<h2 id='release'>J from release phases (Lagrangian slabs)</h2>"]
+    rows = []
+    for label, settings in (("release from the plugged rest", DEM_RELEASE_SETTINGS),
+                            ("every forced cycle", dataclasses.replace(DEM_RELEASE_SETTINGS,
+                                                                       cycles="forcing"))):
+        try:
+            r = slab_closure(run_dir, settings, keep_samples=False)
+        except (ParameterError, SlabsError, ValueError) as err:
+            rows.append((label, "—", "—", "—", "—", html.escape(str(err))))
+            continue
+        worst = min(r.dependence, key=lambda d: d.constancy.p_value
+                    if math.isfinite(d.constancy.p_value) else 1.0)
+        rows.append((label, f"{r.j_closure:.4g}", _fmt(list(r.j_ci)),
+                     f"{r.r2:.3f} / {r.r2_isotonic:.3f}", f"{r.n_events} / {r.n_phases}",
+                     f"{worst.variable} (χ² p = {worst.constancy.p_value:.2g})"))
+    out.append(_table(rows, ("phases", "J", "95 % interval", "R² linear / monotone",
+                             "events / phases", "strongest dependence of J")))
+    try:
+        page = write_closure_report(run_dir, run_dir / "closure.html", DEM_RELEASE_SETTINGS,
+                                    title=f"J from release phases — {run_dir}")
+        out.append(f"<p class='note'>Full analysis (fits, per-slab J, dependence, stability): "
+                   f"{html.escape(page.name)} beside this report. J is identified only when "
+                   "its interval excludes zero with a half-width ≤ 25 % and it depends on "
+                   "nothing the closure leaves out.</p>")
+    except (ParameterError, SlabsError, ValueError) as err:
+        out.append(f"<p class='err'>closure.html not written: {html.escape(str(err))}</p>")
+    return out
+
+
 def _table(rows, header) -> str:
     out = ["<table><tr>" + "".join(f"<th>{html.escape(h)}</th>" for h in header) + "</tr>"]
     for row in rows:
@@ -452,6 +493,7 @@ def write_report(source, out: str | os.PathLike | None = None, *, analysis: RunA
                         ("cycle", "start (ms)", "period (ms)", "T_f top (ms)",
                          "T_f bottom (ms)", "decompaction (m/s) [95 %]",
                          "blockage (m/s) [95 %]")))
+    parts.extend(_release_section(fields))
     parts.append("<h2 id='continuum'>Continuum model with the DEM's J beside the DEM</h2>")
     crow = [("J measured / J run in the model, c_max", f"{cmp_.j_closure:.4g} / "
              f"{_fmt(cmp_.j_model)}, {cmp_.c_max:.4f}"),
