@@ -3,7 +3,7 @@
 One run: ``granpipe continuum tube --duration 3 --out DIR`` writes ``tube.npz`` (frames),
 ``analysis.json`` (the experiment-like measurements) and the figures of
 validation/tube_figures.py. ``--compare`` runs the fixed set of cases of
-``continuum.tube.COMPARISON_CASES`` (the other options set the base case; each case changes
+``continuum.tube_tables.COMPARISON_CASES`` (the other options set the base case; each case changes
 its own fields) and writes ``comparison.md`` (the table beside SPEC §2),
 ``comparison_cases.csv``, the figures and ``report.html`` (self-contained, figures embedded);
 the markdown holds two tables beside SPEC §2: the paper's parameters (with the candidate
@@ -148,7 +148,8 @@ def _handle(args) -> int:
         return _compare(args, params)
     if args.scan:
         return _scan(args, params)
-    from continuum.tube import analyse_tube, run_tube
+    from continuum.tube import run_tube
+    from continuum.tube_analysis import analyse_tube
     result = run_tube(params, args.duration, args.frame_interval,
                       progress=_Progress("tube"))
     analysis = analyse_tube(result, transient_s=args.transient)
@@ -189,8 +190,10 @@ def _report_figures(name, pngs):
 
 
 def _compare(args, base_params) -> int:
-    from continuum.tube import (COMPARISON_CASES, analyse_tube, cases_table, comparison_row,
-                                cycle_table, observations_table, run_tube)
+    from continuum.tube import run_tube
+    from continuum.tube_analysis import analyse_tube
+    from continuum.tube_tables import (COMPARISON_CASES, cases_table, comparison_row, cycle_table,
+                                       observations_table)
     rows = []
     figures = {}
     for k, (name, sweep, changes) in enumerate(COMPARISON_CASES):
@@ -271,7 +274,8 @@ SCAN_GRID = {"mobility_prefactor": (30.0, 60.0, 100.0, 450.0, 1000.0),
 
 def _scan(args, base_params) -> int:
     import itertools
-    from continuum.tube import analyse_tube, run_tube
+    from continuum.tube import run_tube
+    from continuum.tube_analysis import analyse_tube
     keys = list(SCAN_GRID)
     combos = list(itertools.product(*(SCAN_GRID[k] for k in keys)))
     rows = []

@@ -1,7 +1,7 @@
 """Figures of a full-tube run (continuum/tube.py, issue 7), in the experiment's terms (SPEC §2).
 
 Every function takes a :class:`continuum.tube.TubeResult` (and the analysis dict of
-:func:`continuum.tube.analyse_tube` where needed), draws with matplotlib's Agg backend and
+:func:`continuum.tube_analysis.analyse_tube` where needed), draws with matplotlib's Agg backend and
 writes one PNG atomically (temporary file in the same directory, then ``os.replace``).
 Nothing here computes physics beyond selecting and averaging recorded arrays.
 """
@@ -63,7 +63,7 @@ def plot_spatiotemporal(result, path) -> Path:
 
 def plot_probe_traces(result, analysis, path) -> Path:
     """Pressure at the four sensors, c at the probe slice, Q_a/(πR²) at the top, q at the outlet."""
-    from continuum.tube import PROBE_HEIGHTS_M
+    from continuum.tube_analysis import PROBE_HEIGHTS_M
     prm = result.params
     t, z = result.time_s, result.z_m
     fig, axes = plt.subplots(4, 1, figsize=(11, 10), sharex=True, constrained_layout=True)

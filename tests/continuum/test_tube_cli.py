@@ -62,7 +62,7 @@ def test_tube_compare_writes_the_mechanism_rows_of_the_table(tmp_path, capsys):
                                       "--out", str(out)])
     assert args.handler(args) == 0
     summary = json.loads(capsys.readouterr().out)
-    from continuum.tube import COMPARISON_CASES
+    from continuum.tube_tables import COMPARISON_CASES
     assert [r["case"] for r in summary["rows"]] == [c[0] for c in COMPARISON_CASES]
     late = next(r for r in summary["rows"] if r["sweep"] == "cycle_late")
     assert late["sim_time_s"] == pytest.approx(0.8)           # 10 × --duration

@@ -6,7 +6,8 @@ mobility length ℓ_m the speed is a property of the model and converges with th
 import numpy as np
 import pytest
 
-from continuum.tube import TubeParams, analyse_tube, run_tube
+from continuum.tube import TubeParams, run_tube
+from continuum.tube_analysis import analyse_tube
 
 
 def test_first_front_with_mobility_length_converges_with_mesh():

@@ -13,7 +13,8 @@ Plus the spectral period estimator the analysis uses for it."""
 import numpy as np
 import pytest
 
-from continuum.tube import TubeParams, _spectral_period, analyse_tube, run_tube
+from continuum.tube import TubeParams, run_tube
+from continuum.tube_analysis import _spectral_period, analyse_tube
 
 
 def test_spectral_period_recovers_a_noisy_periodic_signal():
