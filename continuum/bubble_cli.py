@@ -220,7 +220,7 @@ def _handle_run(args) -> int:
     from pathlib import Path
 
     from continuum.bubble import run_bubble
-    from validation.continuum_figures import (plot_front, plot_isentrope, plot_profiles,
+    from continuum.bubble_figures import (plot_front, plot_isentrope, plot_profiles,
                                               write_atomic)
 
     _progress(f"bubble run J={params.J:g}, K={params.permeability_m2:.3g} m², "
@@ -260,7 +260,7 @@ def _handle_sweep(args) -> int:
     from pathlib import Path
 
     from continuum.sweep import paper_sweep, run_sweep
-    from validation.continuum_figures import plot_sweep, write_atomic
+    from continuum.bubble_figures import plot_sweep, write_atomic
 
     _progress("sweep (first use compiles the parallel kernel, ~20 s)")
     if args.J is None and args.K is None:

@@ -2,7 +2,7 @@
 
 One run: ``granpipe continuum tube --duration 3 --out DIR`` writes ``tube.npz`` (frames),
 ``analysis.json`` (the experiment-like measurements) and the figures of
-validation/tube_figures.py. ``--compare`` runs the fixed set of cases of
+continuum/tube_figures.py. ``--compare`` runs the fixed set of cases of
 ``continuum.tube_tables.COMPARISON_CASES`` (the other options set the base case; each case changes
 its own fields) and writes ``comparison.md`` (the table beside SPEC §2),
 ``comparison_cases.csv``, the figures and ``report.html`` (self-contained, figures embedded);
@@ -160,7 +160,7 @@ def _handle(args) -> int:
         _write_text(os.path.join(args.out, "analysis.json"),
                     json.dumps(_jsonable(summary), indent=1))
         if not args.no_figures:
-            from validation.tube_figures import write_all_figures
+            from continuum.tube_figures import write_all_figures
             figures = [str(p) for p in write_all_figures(result, analysis, args.out)]
     summary["figures"] = figures
     if args.json:
@@ -210,7 +210,7 @@ def _compare(args, base_params) -> int:
         analysis = analyse_tube(result, transient_s=transient)
         rows.append(comparison_row(name, sweep, result, analysis))
         if args.out and not args.no_figures and name in FIGURE_CASES:
-            from validation.tube_figures import write_all_figures
+            from continuum.tube_figures import write_all_figures
             figures[name] = write_all_figures(result, analysis, args.out, prefix=f"tube_{name}")
     intro = (f"Runs of {args.duration:g} s simulated, frames every {args.frame_interval * 1e3:g} ms; "
              + ("cycle statistics after the first third (≤ 1 s). " if args.transient is None
@@ -239,7 +239,7 @@ def _compare(args, base_params) -> int:
         _write_text(os.path.join(args.out, "comparison.md"), md)
         _write_rows_csv(os.path.join(args.out, "comparison_cases.csv"), rows)
         if not args.no_figures:
-            from validation.tube_figures import plot_mechanisms, plot_sweep, write_comparison_html
+            from continuum.tube_figures import plot_mechanisms, plot_sweep, write_comparison_html
             sweep_png = plot_sweep(rows, os.path.join(args.out, "tube_sweep.png"))
             mech_png = plot_mechanisms(rows, os.path.join(args.out, "tube_mechanisms.png"))
             sections = [("Against SPEC §2", "", observations_table(rows), [sweep_png, mech_png]),

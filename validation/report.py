@@ -24,6 +24,9 @@ from pathlib import Path
 import numpy as np
 
 from continuum.files import atomic_write_text
+from continuum.html import REPORT_CSS as _CSS
+from continuum.html import html_table as _table
+from continuum.html import md_table as _md_table
 
 from .closure import ClosureResult, ClosureSettings, extract_closure, j_stability
 from .continuum_fit import ContinuumComparison, compare_with_continuum
@@ -294,28 +297,6 @@ def _loop_slopes(fields: Fields, rows):
 
 
 # ------------------------------------------------------------------------------ writers
-_CSS = """body{font-family:sans-serif;max-width:1250px;margin:1em auto;color:#222}
-table{border-collapse:collapse;font-size:13px;margin:.5em 0}td,th{border:1px solid #bbb;
-padding:3px 6px;text-align:left;vertical-align:top}th{background:#eee}img{max-width:100%}
-h2{border-bottom:2px solid #446;margin-top:1.6em}.note{color:#555;font-size:13px}
-.err{color:#a00}"""
-
-
-def _table(rows, header) -> str:
-    out = ["<table><tr>" + "".join(f"<th>{html.escape(h)}</th>" for h in header) + "</tr>"]
-    for row in rows:
-        out.append("<tr>" + "".join(f"<td>{html.escape(str(c))}</td>" for c in row) + "</tr>")
-    out.append("</table>")
-    return "\n".join(out)
-
-
-def _md_table(rows, header) -> str:
-    out = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    for row in rows:
-        out.append("| " + " | ".join(str(c).replace("|", "\\|") for c in row) + " |")
-    return "\n".join(out)
-
-
 def write_report(source, out: str | os.PathLike | None = None, *, analysis: RunAnalysis | None =
                  None, run_continuum: bool = True, stability: bool = True, quiet: bool = True,
                  title: str | None = None) -> tuple[Path, Path]:

@@ -54,7 +54,7 @@ def test_bad_sweep_values_are_named():
 
 
 def test_sweep_figures_write_png_and_csv(tmp_path):
-    from validation.continuum_figures import plot_sweep
+    from continuum.bubble_figures import plot_sweep
 
     res = run_sweep(SHORT, J=[0.0, 450.0], K=[20e-12, 40e-12])
     files = plot_sweep(res, tmp_path)

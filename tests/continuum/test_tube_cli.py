@@ -73,6 +73,6 @@ def test_tube_compare_writes_the_mechanism_rows_of_the_table(tmp_path, capsys):
                 "## The whole-tube cycle against SPEC §2", "mesh: the cycle under dz refinement",
                 "the cycle persists"):
         assert key in md, key
-    from validation.tube_figures import plot_mechanisms
+    from continuum.tube_figures import plot_mechanisms
     png = plot_mechanisms(summary["rows"], tmp_path / "mech.png")
     assert png.stat().st_size > 0

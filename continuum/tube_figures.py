@@ -304,13 +304,14 @@ def write_comparison_html(path, title: str, intro: str, sections) -> Path:
     """Self-contained HTML report of the comparison (figures embedded as base64 PNG).
 
     ``sections`` is a list of (heading, paragraph text, markdown table or None, list of PNG
-    paths). Reuses validation/report.py's CSS, table and atomic writer.
+    paths). Shares the reports' stylesheet and table writer (continuum/html.py).
     """
     import base64
     import html
-    from validation.report import _CSS, _table, atomic_write_text
+    from continuum.files import atomic_write_text
+    from continuum.html import REPORT_CSS, html_table
     parts = [f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>{html.escape(title)}"
-             f"</title><style>{_CSS}</style></head><body>", f"<h1>{html.escape(title)}</h1>",
+             f"</title><style>{REPORT_CSS}</style></head><body>", f"<h1>{html.escape(title)}</h1>",
              f"<p>{html.escape(intro)}</p>"]
     for heading, text, md_table, pngs in sections:
         parts.append(f"<h2>{html.escape(heading)}</h2>")
@@ -318,7 +319,7 @@ def write_comparison_html(path, title: str, intro: str, sections) -> Path:
             parts.append(f"<p>{html.escape(text)}</p>")
         if md_table:
             header, rows = _markdown_table_rows(md_table)
-            parts.append(_table(rows, header))
+            parts.append(html_table(rows, header))
         for png in pngs:
             png = Path(png)
             if png.exists():
