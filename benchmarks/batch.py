@@ -91,16 +91,15 @@ def bench_batch(work: Path, flow_s: float) -> None:
 
 def bench_mpi(work: Path, section_mm: float, steps: int, cache: Path) -> None:
     from dem.config import config_from_mapping
-    from dem.mpirun import run_section_mpi
+    from dem.launcher import Launch, launch_section
     from dem.run import DECK_VERSION
-    from dem.worker import run_section
 
     work.mkdir(parents=True, exist_ok=True)
     base = {"geometry": {"section_length_m": section_mm * 1e-3},
             "protocol": {"flow_s": 0.0, "static_s": 0.0}, "output": {"snapshot_interval_s": 0.0}}
     cfg0 = config_from_mapping(base, load_extensions=False)
     t = time.perf_counter()
-    s0 = run_section(cfg0, work / "settle", cache_dir=cache)      # settles once (cached afterwards)
+    s0 = launch_section(cfg0, work / "settle", cache_dir=cache)      # settles once (cached afterwards)
     print(f"[mpi] {s0['settled']['n_beads']} beads, φ = {s0['settled']['packing_fraction']:.4f}; "
           f"bed {'from cache' if s0['from_cache'] else 'settled'} in {time.perf_counter() - t:.1f} s")
     static_s = steps * s0["dt_s"]
@@ -113,10 +112,10 @@ def bench_mpi(work: Path, section_mm: float, steps: int, cache: Path) -> None:
         shutil.copy(cache / f"{k1}{ext}", cache / f"{k2}{ext}")
     print(f"[mpi] load average before: {_load()}")
     t = time.perf_counter()
-    s1 = run_section(cfg, work / "np1", cache_dir=cache)
+    s1 = launch_section(cfg, work / "np1", cache_dir=cache)
     w1 = time.perf_counter() - t
     t = time.perf_counter()
-    s2 = run_section_mpi(cfg, work / "np2", np=2, cache_dir=cache)
+    s2 = launch_section(cfg, work / "np2", Launch(np=2), cache_dir=cache)
     w2 = time.perf_counter() - t
     r1, r2 = s1["particle_steps_per_s"]["static"], s2["particle_steps_per_s"]["static"]
     n = s1["settled"]["n_beads"]

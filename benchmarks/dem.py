@@ -42,7 +42,8 @@ def main(argv=None):
 
     from dem.config import config_from_mapping
     from dem.deck import build_deck
-    from dem.worker import call_in_worker, run_section
+    from dem.launcher import launch_section
+    from dem.worker import call_in_worker
 
     work = Path(tempfile.mkdtemp(prefix="granpipe-bench-"))
     cache = Path(args.cache) if args.cache else work / "cache"
@@ -51,10 +52,10 @@ def main(argv=None):
                                             "settle_velocity_m_s": args.settle_velocity},
                                "output": {"snapshot_interval_s": 0.0}}, load_extensions=False)
     t = time.perf_counter()
-    s1 = run_section(cfg, work / "settle", cache_dir=cache)
+    s1 = launch_section(cfg, work / "settle", cache_dir=cache)
     t_settle = time.perf_counter() - t
     t = time.perf_counter()
-    s2 = run_section(cfg, work / "cached", cache_dir=cache)
+    s2 = launch_section(cfg, work / "cached", cache_dir=cache)
     t_cached = time.perf_counter() - t
     n = s1["settled"]["n_beads"]
     print(f"section {args.section_mm:g} mm: {n} beads, packing fraction {s1['settled']['packing_fraction']:.4f}, "

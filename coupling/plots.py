@@ -52,15 +52,13 @@ def plot_front_arrivals(path, fronts, depth_m, speeds_m_s, breaks_m=None):
     return out
 
 
-def plot_isentropic(path, fields_path, window_s, slope_consistent_pa, slope_paper_pa,
-                    depth_range=(0.15, 0.85)):
-    """Scatter of δp against δc (interior bins, first ``window_s`` after opening)."""
+def plot_isentropic(path, dc, dp, slope_consistent_pa, slope_paper_pa):
+    """Scatter of δp against δc (the samples of :func:`coupling.verify.isentropic_samples`:
+    interior bins, a window after opening) with the two predicted slopes."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from coupling.verify import isentropic_samples
-    dc, dp, _ = isentropic_samples(fields_path, window_s, depth_range)
     fig, ax = plt.subplots(figsize=(5.5, 4))
     ax.plot(dc, dp, ".", ms=3, alpha=0.5, label="bins × samples")
     x = np.linspace(dc.min(), dc.max(), 2)

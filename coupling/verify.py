@@ -193,12 +193,12 @@ def _run(cfg_mapping, run_dir, air_mapping, options, progress_label, cache_dir=N
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    from dem.cli import _progress_printer
+    from dem.output import progress_printer
 
     print(f"granpipe verify: {progress_label} …", file=sys.stderr, flush=True)
     # the stage progress bar too: settling a verify bed from scratch takes many minutes
     out = call_in_worker(_verify_child, cfg_mapping, str(run_dir), air_mapping, options,
-                         cache_dir=cache_dir, progress=_progress_printer(),
+                         cache_dir=cache_dir, progress=progress_printer(),
                          log_files=(run_dir / "log.liggghts", run_dir / "screen.txt"))
     print(f"\ngranpipe verify: {progress_label} done in {time.perf_counter() - t0:.1f} s",
           file=sys.stderr, flush=True)
@@ -535,8 +535,8 @@ def run_verify(quick=True, out_dir=None, cache_dir=None):
                             runs["air_p0"]["front"]["depth_m"], speeds,
                             {k: details[k]["regimes"]["break_depth_m"] for k in details
                              if details[k].get("regimes", {}).get("two_regimes")})
-        plot_isentropic(out_dir / "isentropic.png", out_dir / "air_p0" / "fields.npz", window,
-                        slope_exp, sdet["paper_slope_pa"])
+        dc, dp, _ = isentropic_samples(out_dir / "air_p0" / "fields.npz", window)
+        plot_isentropic(out_dir / "isentropic.png", dc, dp, slope_exp, sdet["paper_slope_pa"])
     except Exception as err:  # a figure must never hide the checks' numbers
         print(f"granpipe verify: plotting failed: {err}", file=sys.stderr)
     v_s4 = float(mixture_sound_speed(c_bed, 4 * P0_PA))

@@ -31,8 +31,9 @@ Settling is not checkpointed: it is cached as a packing (dem/run.py), so a run k
 settling simply starts again.
 
 The runner is dem/run.py's :func:`dem.run.run_section_inprocess` itself (its
-``checkpoint_every_s`` and ``resume`` arguments): this module holds the checkpointer, the
-commit record and the command replay of a resume, and the worker/CLI entry points.
+``checkpoint_every_s`` and ``resume`` arguments), reached through the one launcher
+(:mod:`dem.launcher`): this module holds the checkpointer, the commit record and the command
+replay of a resume, and imports nothing that runs a section.
 """
 from __future__ import annotations
 
@@ -45,9 +46,8 @@ from pathlib import Path
 from dem.config import SectionConfig
 from dem.output import atomic_write_json
 
-__all__ = ["CHECKPOINT_DIR", "COMMIT_FILE", "Checkpointer", "has_checkpoint", "read_checkpoint",
-           "resume_commands", "restore_hook", "run_section_checkpointed",
-           "run_checkpointed_inprocess", "config_digest"]
+__all__ = ["CHECKPOINT_DIR", "COMMIT_FILE", "DEFAULT_INTERVAL_S", "Checkpointer", "has_checkpoint",
+           "read_checkpoint", "resume_commands", "restore_hook", "config_digest"]
 
 CHECKPOINT_DIR = "checkpoint"
 COMMIT_FILE = "checkpoint.json"
@@ -183,126 +183,3 @@ def resume_commands(deck, stage: str, done_steps: int, hook_commands, extra_comm
         # the arch's integrator (its region, groups and zeroed velocities are in the restart)
         lines += [c for c in deck.close if c.startswith(("unfix integr", "fix integr "))]
     return lines
-
-
-def run_checkpointed_inprocess(cfg: SectionConfig, run_dir, *, checkpoint_every_s: float = DEFAULT_INTERVAL_S,
-                               resume: bool = False, **kwargs) -> dict:
-    """:func:`dem.run.run_section_inprocess` with checkpoints every ``checkpoint_every_s``
-    simulated seconds, resuming ``run_dir``'s last complete checkpoint if ``resume``."""
-    from dem.run import run_section_inprocess
-
-    return run_section_inprocess(cfg, run_dir, checkpoint_every_s=checkpoint_every_s,
-                                 resume=resume, **kwargs)
-
-
-# ----------------------------------------------------------------------------- worker entry
-def _checkpointed_child(cfg_mapping, run_dir, cache_dir=None, use_cache=True, extra_commands=(),
-                        hook_paths=(), progress=None, checkpoint_every_s=DEFAULT_INTERVAL_S,
-                        resume=False):
-    from dem.config import EXTENSION_TABLES, config_from_mapping
-    from dem.hooks import load_object
-
-    cfg = config_from_mapping(cfg_mapping)
-    hooks = []
-    for name, params in cfg.extensions:
-        hooks.append(load_object(EXTENSION_TABLES[name][1])(params, cfg))
-    for path in hook_paths:
-        hooks.append(load_object(path)(cfg))
-    return run_checkpointed_inprocess(cfg, run_dir, cache_dir=cache_dir, use_cache=use_cache,
-                                      hooks=hooks, progress=progress, extra_commands=extra_commands,
-                                      checkpoint_every_s=checkpoint_every_s, resume=resume)
-
-
-def run_section_checkpointed(cfg, run_dir, *, cache_dir=None, use_cache=True, extra_commands=(),
-                             hook_paths=(), progress=None, timeout_s=None,
-                             checkpoint_every_s: float = DEFAULT_INTERVAL_S, resume: bool = False) -> dict:
-    """:func:`run_checkpointed_inprocess` in a worker process (see :func:`dem.worker.run_section`).
-
-    A LIGGGHTS crash becomes :class:`dem.worker.EngineError`; the checkpoints written before
-    it stay, so ``resume=True`` continues from the last one.
-    """
-    from dem.worker import call_in_worker
-
-    run_dir = Path(run_dir).resolve()
-    run_dir.mkdir(parents=True, exist_ok=True)
-    return call_in_worker("dem.checkpoint:_checkpointed_child", cfg.to_mapping(), str(run_dir),
-                          cache_dir=str(cache_dir) if cache_dir else None, use_cache=use_cache,
-                          extra_commands=tuple(extra_commands), hook_paths=tuple(hook_paths),
-                          checkpoint_every_s=float(checkpoint_every_s), resume=bool(resume),
-                          log_files=(run_dir / "log.liggghts", run_dir / "screen.txt"),
-                          progress=progress, timeout_s=timeout_s)
-
-
-def main(argv=None) -> int:
-    """``python -m dem.checkpoint CONFIG --out DIR [--every-s S] [--resume]`` (tests, scripts)."""
-    import argparse
-    import sys
-
-    from dem.config import load_config
-    from dem.worker import EngineError
-
-    p = argparse.ArgumentParser(prog="python -m dem.checkpoint",
-                                description="Run a section with checkpoints (resumable).")
-    p.add_argument("config")
-    p.add_argument("--out", required=True)
-    p.add_argument("--every-s", type=float, default=DEFAULT_INTERVAL_S)
-    p.add_argument("--resume", action="store_true")
-    p.add_argument("--cache-dir", default=None)
-    args = p.parse_args(argv)
-    cfg = load_config(args.config)
-    try:
-        run_section_checkpointed(cfg, args.out, cache_dir=args.cache_dir, checkpoint_every_s=args.every_s,
-                                 resume=args.resume)
-    except EngineError as err:
-        print(f"engine failed: {err}", file=sys.stderr)
-        return 3
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())
-
-
-# ----------------------------------------------------------------------------- CLI glue
-def wants_checkpoint_path(args) -> bool:
-    """True if ``granpipe dem run`` arguments need this module (else dem's plain run)."""
-    return bool(getattr(args, "resume", False) or getattr(args, "checkpoint_every_s", None)
-                or getattr(args, "np", 1) != 1)
-
-
-def run_for_cli(cfg, args, progress=None) -> dict:
-    """``granpipe dem run`` with ``--resume`` / ``--checkpoint-every-s`` / ``--np``."""
-    import sys
-
-    from continuum.validate import ParameterError
-
-    if args.np < 1:
-        raise ParameterError("--np", args.np, "an integer >= 1")
-    if args.checkpoint_every_s is not None and not args.checkpoint_every_s > 0:
-        raise ParameterError("--checkpoint-every-s", args.checkpoint_every_s, "a positive number of seconds")
-    every = args.checkpoint_every_s or DEFAULT_INTERVAL_S
-    if args.resume:
-        ck = read_checkpoint(args.out)
-        if ck is None:
-            print(f"granpipe dem run: no checkpoint in {args.out}: starting from the beginning",
-                  file=sys.stderr)
-        else:
-            print(f"granpipe dem run: resuming from step {ck['step']} ({ck['stage']} stage, "
-                  f"t = {ck['time_s'] * 1e3:.3f} ms)", file=sys.stderr)
-    if args.np > 1:
-        from dem.mpirun import run_section_mpi
-        summary = run_section_mpi(cfg, args.out, np=args.np, cache_dir=args.cache_dir,
-                                  use_cache=not args.no_cache, resume=args.resume,
-                                  checkpoint_every_s=every if (args.resume or args.checkpoint_every_s) else None)
-        # read back from summary.json, where NaN was written as null: restore NaN for printing
-        return _nan_for_null(summary)
-    return run_section_checkpointed(cfg, args.out, cache_dir=args.cache_dir, use_cache=not args.no_cache,
-                                    progress=progress, checkpoint_every_s=every, resume=args.resume)
-
-
-def _nan_for_null(obj):
-    if isinstance(obj, dict):
-        return {k: _nan_for_null(v) for k, v in obj.items()}
-    if isinstance(obj, list):
-        return [_nan_for_null(v) for v in obj]
-    return float("nan") if obj is None else obj

@@ -66,13 +66,7 @@ from continuum.validate import (ParameterError, load_toml, require_choice, requi
                                 require_range)
 
 __all__ = ["Material", "Geometry", "TimeStepping", "Protocol", "Output", "SectionConfig",
-           "load_config", "config_from_mapping", "rayleigh_time_s", "EXTENSION_TABLES",
-           "to_toml"]
-
-# Tables that other packages parse: table name → (params parser, hook class), dotted paths.
-EXTENSION_TABLES = {
-    "air": ("coupling.params:AirParams", "coupling.hook:AirCoupling"),
-}
+           "load_config", "config_from_mapping", "rayleigh_time_s", "to_toml"]
 
 ROLLING_MODELS = ("epsd2", "epsd", "cdt", "none")
 MAX_COHESIVE_OVERLAP = 0.1     # largest allowed sjkr equilibrium overlap δ_eq / R* (docstring)
@@ -393,16 +387,30 @@ def _extension_mapping(obj) -> dict:
     return dict(obj)
 
 
-def config_from_mapping(data: Mapping[str, Any], load_extensions: bool = True) -> SectionConfig:
-    """Build a validated :class:`SectionConfig` from a TOML-like mapping.
+def config_from_mapping(data: Mapping[str, Any], load_extensions: bool = True,
+                        extension_parsers: Mapping[str, Any] | None = None) -> SectionConfig:
+    """Validate a config mapping (tables of TOML values) into a :class:`SectionConfig`.
 
-    Unknown tables raise ParameterError naming the table; tables in :data:`EXTENSION_TABLES`
-    are handed to their owner's parser (``Params.from_mapping``) when ``load_extensions``.
+    Parameters
+    ----------
+    data : mapping
+        Table name → table. dem's own tables are ``material``, ``geometry``, ``time``,
+        ``protocol`` and ``output``.
+    load_extensions : bool
+        Parse the extension tables with their parsers (else keep them as plain dicts, for
+        callers that only need dem's part, e.g. writing the deck).
+    extension_parsers : mapping, optional
+        Tables that a higher layer owns: table name → parser with ``from_mapping(dict)``. dem
+        names no such table itself; the application passes its registry in.
+
+    Raises
+    ------
+    ParameterError
+        A table that is neither dem's nor in ``extension_parsers``, named.
     """
-    from dem.hooks import load_object
-
     tables = {"material": Material, "geometry": Geometry, "time": TimeStepping,
               "protocol": Protocol, "output": Output}
+    parsers = dict(extension_parsers or {})
     kwargs = {}
     extensions = []
     for key, value in data.items():
@@ -410,22 +418,24 @@ def config_from_mapping(data: Mapping[str, Any], load_extensions: bool = True) -
             if not isinstance(value, Mapping):
                 raise ParameterError(key, value, "a table")
             kwargs[key] = _from_table(key, value, tables[key])
-        elif key in EXTENSION_TABLES:
+        elif key in parsers:
             if load_extensions:
-                parser = load_object(EXTENSION_TABLES[key][0])
-                extensions.append((key, parser.from_mapping(dict(value))))
+                extensions.append((key, parsers[key].from_mapping(dict(value))))
             else:
                 extensions.append((key, dict(value)))
         else:
             raise ParameterError(key, "<table>", "one of the tables: " +
-                                 ", ".join(list(tables) + list(EXTENSION_TABLES)))
+                                 ", ".join(list(tables) + list(parsers)))
     return SectionConfig(**kwargs, extensions=tuple(extensions))
 
 
-def load_config(path, load_extensions: bool = True) -> SectionConfig:
-    """Read a TOML config file (see examples/) into a validated :class:`SectionConfig`."""
+def load_config(path, load_extensions: bool = True,
+                extension_parsers: Mapping[str, Any] | None = None) -> SectionConfig:
+    """Read a TOML config file (see examples/) into a validated :class:`SectionConfig`
+    (``extension_parsers`` as in :func:`config_from_mapping`)."""
     data = load_toml(path, "CONFIG", "TOML file")
-    return config_from_mapping(data, load_extensions=load_extensions)
+    return config_from_mapping(data, load_extensions=load_extensions,
+                               extension_parsers=extension_parsers)
 
 
 def _toml_value(value) -> str:

@@ -27,8 +27,8 @@ called from a step's ``post_force``: positions are those of the step's end time 
 velocities those at t − dt/2, and per-atom force fields it writes act in that same step. It must not issue
 LIGGGHTS commands from ``after_steps``.
 A hook may declare ``stages`` (a set of stage names) to be active only there; default:
-``{"static", "flow", "blocked"}``. Hooks are constructed inside the worker process (see
-:mod:`dem.worker`), from dotted paths (:func:`load_object`).
+``{"static", "flow", "blocked"}``. Hooks are constructed inside the worker process or MPI rank
+(:func:`build_section`), by a ``setup`` function the caller names (:mod:`dem.launcher`).
 
 Engine object passed to hooks: :class:`dem.engine.Engine` (``positions()``,
 ``velocities()``, ``forces()``, ``radii()``, ``ids()``, ``types()``, ``masses()``,
@@ -47,7 +47,7 @@ from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
 
 __all__ = ["StepHook", "PassiveHook", "load_object", "hook_name", "hook_stages",
-           "DEFAULT_STAGES"]
+           "build_section", "DEFAULT_STAGES"]
 
 DEFAULT_STAGES = frozenset({"static", "flow", "blocked"})
 
@@ -109,6 +109,35 @@ def load_object(dotted: str) -> Any:
         return getattr(module, attr)
     except AttributeError as err:
         raise ImportError(f"{module_name!r} has no attribute {attr!r}") from err
+
+
+def build_section(cfg_mapping, setup: str | None = None, setup_kwargs=None, hook_paths=()):
+    """The config and the hooks of one run, built where the run happens (worker, MPI rank).
+
+    Parameters
+    ----------
+    cfg_mapping : mapping
+        :meth:`dem.config.SectionConfig.to_mapping` of the run's config.
+    setup : str or None
+        ``"module:function"`` that the caller (a higher layer) passes in:
+        ``function(cfg_mapping, **setup_kwargs)`` returns ``(SectionConfig, list of hooks)``.
+        This is how coupling reaches dem without dem naming it. None: dem's own tables only,
+        no hooks.
+    hook_paths : sequence of str
+        Extra hooks as ``"module:Class"``, constructed as ``Class(section_config)``.
+
+    Returns
+    -------
+    (SectionConfig, list)
+    """
+    if setup is None:
+        from dem.config import config_from_mapping
+
+        cfg, hooks = config_from_mapping(cfg_mapping), []
+    else:
+        cfg, hooks = load_object(setup)(cfg_mapping, **dict(setup_kwargs or {}))
+    hooks = list(hooks) + [load_object(path)(cfg) for path in hook_paths]
+    return cfg, hooks
 
 
 def hook_name(hook) -> str:

@@ -6,7 +6,7 @@
 
 Every rank opens LIGGGHTS on ``MPI.COMM_WORLD`` (``lammps_open`` with the mpi4py
 communicator, dem/library.py) and runs :func:`dem.run.run_section_inprocess` — or, with
-checkpoints, :func:`dem.checkpoint.run_checkpointed_inprocess` — with ``comm`` set. The deck
+checkpoints, the same function with ``checkpoint_every_s`` — with ``comm`` set. The deck
 says ``processors 1 1 *`` (``protocol.processors_z`` ranks along z, default all), so each rank
 owns a slab of the tube; there is no ``balance`` command in LIGGGHTS 3.8.0, hence slabs of
 equal height (the box is kept tight around the beads by the deck). The air coupling
@@ -53,7 +53,8 @@ def mpirun_command(np_: int, run_dir, mpirun: str | None = None) -> list[str]:
 
 
 def run_section_mpi(cfg, run_dir, *, np: int, cache_dir=None, use_cache: bool = True,
-                    extra_commands=(), hook_paths=(), timeout_s=None, resume: bool = False,
+                    extra_commands=(), setup: str | None = None, setup_kwargs=None, hook_paths=(),
+                    timeout_s=None, resume: bool = False,
                     checkpoint_every_s: float | None = None) -> dict:
     """Run ``cfg`` on ``np`` MPI ranks into ``run_dir``; return summary.json's contents.
 
@@ -61,6 +62,8 @@ def run_section_mpi(cfg, run_dir, *, np: int, cache_dir=None, use_cache: bool = 
     ----------
     np : int
         Number of ranks (≥ 1).
+    setup, setup_kwargs, hook_paths
+        How every rank builds its config and hooks (:func:`dem.hooks.build_section`).
     checkpoint_every_s : float or None
         Simulated seconds between checkpoints (dem/checkpoint.py); None: no checkpoints
         (unless ``resume`` finds one, which implies the default interval).
@@ -77,11 +80,6 @@ def run_section_mpi(cfg, run_dir, *, np: int, cache_dir=None, use_cache: bool = 
     from dem.worker import EngineError, _log_tails, log_error_line
 
     require_range("np", np, 1, 4096)
-    if "air" in cfg.to_mapping():
-        # the coupling's compiled kernels: built here once, not raced by every rank
-        from coupling.native import ensure_built
-
-        ensure_built()
     run_dir = Path(run_dir).resolve()
     run_dir.mkdir(parents=True, exist_ok=True)
     if resume and checkpoint_every_s is None:
@@ -90,6 +88,7 @@ def run_section_mpi(cfg, run_dir, *, np: int, cache_dir=None, use_cache: bool = 
     atomic_write_json(run_dir / JOB_FILE, {
         "config": cfg.to_mapping(), "cache_dir": str(cache_dir) if cache_dir else None,
         "use_cache": bool(use_cache), "extra_commands": list(extra_commands),
+        "setup": setup, "setup_kwargs": dict(setup_kwargs or {}),
         "hook_paths": list(hook_paths), "checkpoint_every_s": checkpoint_every_s,
         "resume": bool(resume)})
     summary_path = run_dir / "summary.json"
@@ -124,15 +123,13 @@ def _rank_main(run_dir: str) -> int:
 
     comm = MPI.COMM_WORLD
     try:
-        from dem.config import EXTENSION_TABLES, config_from_mapping
-        from dem.hooks import load_object
+        from dem.hooks import build_section
         from dem.output import atomic_write_json
+        from dem.run import run_section_inprocess
 
         run_dir = Path(run_dir)
         job = json.loads((run_dir / JOB_FILE).read_text())
-        cfg = config_from_mapping(job["config"])
-        hooks = [load_object(EXTENSION_TABLES[name][1])(params, cfg) for name, params in cfg.extensions]
-        hooks += [load_object(p)(cfg) for p in job["hook_paths"]]
+        cfg, hooks = build_section(job["config"], job["setup"], job["setup_kwargs"], job["hook_paths"])
         progress = None
         if comm.Get_rank() == 0:
             last = [0.0]
@@ -144,11 +141,9 @@ def _rank_main(run_dir: str) -> int:
         kwargs = dict(cache_dir=job["cache_dir"], use_cache=job["use_cache"], hooks=hooks,
                       progress=progress, comm=comm, extra_commands=tuple(job["extra_commands"]))
         if job.get("checkpoint_every_s"):
-            from dem.checkpoint import run_checkpointed_inprocess
-            run_checkpointed_inprocess(cfg, run_dir, checkpoint_every_s=job["checkpoint_every_s"],
-                                       resume=job["resume"], **kwargs)
+            run_section_inprocess(cfg, run_dir, checkpoint_every_s=job["checkpoint_every_s"],
+                                  resume=job["resume"], **kwargs)
         else:
-            from dem.run import run_section_inprocess
             run_section_inprocess(cfg, run_dir, **kwargs)
     except BaseException:  # noqa: BLE001 — one dead rank must end the whole job
         import traceback

@@ -10,13 +10,14 @@ from __future__ import annotations
 
 import math
 import os
+import sys
 from pathlib import Path
 
 import numpy as np
 
 from continuum.files import atomic_write_json, atomic_write_text
 
-__all__ = ["atomic_write_text", "atomic_write_json", "write_vtu_snapshot", "write_pvd",
+__all__ = ["atomic_write_text", "atomic_write_json", "write_vtu_snapshot", "write_pvd", "progress_printer",
            "write_flow_csv", "superficial_velocity_m_s"]
 
 
@@ -60,3 +61,22 @@ def write_flow_csv(path, time_s, mass_out_kg, mass_flow_kg_s, q_m_s, base_load_n
     for t, m, f, q, b in zip(time_s, mass_out_kg, mass_flow_kg_s, q_m_s, base_load_n):
         rows.append(f"{t:.9g},{m:.9g},{f:.9g},{q:.9g},{b:.9g}")
     return atomic_write_text(path, "\n".join(rows) + "\n")
+
+
+def progress_printer(stream=None):
+    """A progress callback for :func:`dem.launcher.launch_section`: one status line on
+    ``stream`` (default stderr), rewritten in place: stage, bar, simulated time, rate, ETA."""
+    stream = sys.stderr if stream is None else stream
+
+    def show(rec):
+        rate = rec.get("particle_steps_per_s", float("nan"))
+        eta = rec.get("eta_s", float("nan"))
+        total = rec.get("total_steps") or 0
+        frac = min(1.0, rec["done_steps"] / total) if total else 0.0
+        bar = "#" * int(20 * frac) + "-" * (20 - int(20 * frac))
+        eta_txt = (f"{eta:6.0f} s" if eta == eta
+                   else "until settled" if rec["stage"] == "settle" else "     ? s")
+        stream.write(f"\r{rec['stage']:>6} [{bar}] t_sim = {rec['time_s'] * 1e3:8.2f} ms  "
+                     f"{rate:9.3g} particle-steps/s  ETA {eta_txt}")
+        stream.flush()
+    return show

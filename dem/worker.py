@@ -33,7 +33,7 @@ import re
 import traceback
 from pathlib import Path
 
-__all__ = ["EngineError", "call_in_worker", "run_section", "run_commands", "log_error_line"]
+__all__ = ["EngineError", "call_in_worker", "run_commands", "log_error_line"]
 
 _ERROR_RE = re.compile(r"^(ERROR.*)$", re.MULTILINE)
 
@@ -230,41 +230,6 @@ def _log_tails(files, n_lines: int = 25) -> str:
         if text:
             parts.append(f"[{Path(f).name}]\n{text}")
     return "\n".join(parts)
-
-
-def _run_section_child(cfg_mapping, run_dir, cache_dir=None, use_cache=True, extra_commands=(),
-                       hook_paths=(), progress=None):
-    from dem.config import EXTENSION_TABLES, config_from_mapping
-    from dem.hooks import load_object
-    from dem.run import run_section_inprocess
-
-    cfg = config_from_mapping(cfg_mapping)
-    hooks = []
-    for name, params in cfg.extensions:
-        hook_cls = load_object(EXTENSION_TABLES[name][1])
-        hooks.append(hook_cls(params, cfg))
-    for path in hook_paths:
-        hooks.append(load_object(path)(cfg))
-    return run_section_inprocess(cfg, run_dir, cache_dir=cache_dir, use_cache=use_cache,
-                                 hooks=hooks, progress=progress, extra_commands=extra_commands)
-
-
-def run_section(cfg, run_dir, *, cache_dir=None, use_cache=True, extra_commands=(), hook_paths=(),
-                progress=None, timeout_s=None) -> dict:
-    """Run a section (:func:`dem.run.run_section_inprocess`) in a worker process.
-
-    ``cfg`` is a SectionConfig; its extension tables ([air] …) are parsed again in the child,
-    where their hooks are constructed (``AirCoupling(air_params, section_config)``).
-    ``hook_paths``: extra hooks as ``"module:Class"``, constructed as ``Class(section_config)``.
-    Returns the summary dict (also in ``run_dir/summary.json``).
-    """
-    run_dir = Path(run_dir).resolve()
-    run_dir.mkdir(parents=True, exist_ok=True)
-    return call_in_worker(_run_section_child, cfg.to_mapping(), str(run_dir),
-                          cache_dir=str(cache_dir) if cache_dir else None, use_cache=use_cache,
-                          extra_commands=tuple(extra_commands), hook_paths=tuple(hook_paths),
-                          log_files=(run_dir / "log.liggghts", run_dir / "screen.txt"),
-                          progress=progress, timeout_s=timeout_s)
 
 
 def _run_commands_child(commands, log_path):

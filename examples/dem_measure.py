@@ -40,7 +40,7 @@ def _cfg(tables):
 
 def janssen(args):
     from dem.janssen import apparent_mass_ratio, fit_janssen_base_loads
-    from dem.worker import run_section
+    from dem.launcher import launch_section
 
     R = args.radius_mm * 1e-3
     rows = []
@@ -50,7 +50,7 @@ def janssen(args):
                                  "allow_small_aperture": True, "cone_half_angle_deg": 90.0, "headroom_m": 2e-3},
                     "protocol": {"flow_s": 0.0, "static_s": 10e-3, "wall_shear_m_s": 1e-3},
                     "output": {"snapshot_interval_s": 0.0}})
-        s = run_section(cfg, Path(args.out) / f"H{h_mm:g}mm", cache_dir=args.cache)
+        s = launch_section(cfg, Path(args.out) / f"H{h_mm:g}mm", cache_dir=args.cache)
         st = s["settled"]
         rows.append((st["column_length_m"], st["base_load_n"], st["bed_weight_n"], st["packing_fraction"]))
         print(f"H = {st['column_length_m'] * 1e3:6.2f} mm  N = {st['n_beads']:6d}  phi = {st['packing_fraction']:.3f}  "
@@ -87,7 +87,7 @@ def janssen(args):
 def apertures(args):
     from scipy.optimize import curve_fit
 
-    from dem.worker import run_section
+    from dem.launcher import launch_section
 
     rows = []
     for a_mm in args.apertures_mm:
@@ -96,7 +96,7 @@ def apertures(args):
                                  "allow_small_aperture": True},
                     "protocol": {"flow_s": args.flow_s, "static_s": 2e-3},
                     "output": {"snapshot_interval_s": 0.0}})
-        s = run_section(cfg, Path(args.out) / f"D{a_mm:g}mm", cache_dir=args.cache)
+        s = launch_section(cfg, Path(args.out) / f"D{a_mm:g}mm", cache_dir=args.cache)
         q = s["outlet"].get("mean_q_m_s", float("nan"))
         rows.append((a_mm * 1e-3, q, s["outlet"]["mean_mass_flow_kg_s"], s["settled"]["packing_fraction"]))
         print(f"aperture {a_mm:5.2f} mm ({a_mm / 0.175:5.1f} d): q = {q * 1e3:7.3f} mm/s  "

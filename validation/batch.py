@@ -25,8 +25,7 @@ The runs are the grid product (if any) followed by the ``[[runs]]`` entries. Dot
 of the physics: ``run.np`` (MPI ranks, default 1: see :mod:`dem.mpirun`),
 ``run.extra_commands`` (LIGGGHTS commands issued after the deck's physics — experiments,
 and the failure test), ``run.timeout_s``, ``run.checkpoint_interval_s`` (simulated seconds
-between checkpoints, default 0.01; 0 = none: the run then goes through dem's own
-:func:`dem.worker.run_section`), ``run.label`` (cosmetic). Only np and the extra commands
+between checkpoints, default 0.01; 0 = none), ``run.label`` (cosmetic). Only np and the extra commands
 enter the run's identity: the others do not change the physics.
 
 Identity of a run
@@ -42,8 +41,8 @@ Execution
 ---------
 Each run is one Dask task (:func:`execute_run`) on a ``LocalCluster`` (processes, one thread
 per worker, as many workers as cores) or on any scheduler given by address. The task runs
-the section through :func:`dem.worker.run_section` — a fresh child interpreter — or, for
-``run.np > 1``, through ``mpirun`` (:mod:`dem.mpirun`): a LIGGGHTS crash, ``exit(1)`` or
+the section through the one launcher (:func:`validation.sections.run_section`) — in a fresh
+child interpreter or, for ``run.np > 1``, under ``mpirun`` (:mod:`dem.mpirun`): a LIGGGHTS crash, ``exit(1)`` or
 segfault kills that child only, and the task records the ``ERROR:`` line and log tail in the
 run's ``status.json``. Nothing an engine does can fail another run.
 
@@ -222,7 +221,7 @@ def canonical_hash(config: Mapping, options: Mapping) -> str:
 
 def _resolve(base: Mapping, overrides, where: str):
     """Apply overrides to a copy of base; validate through dem/config.py; → (config, options)."""
-    from dem.config import config_from_mapping
+    from .sections import config_from_mapping
 
     mapping = copy.deepcopy(dict(base))
     options = {}
@@ -495,8 +494,9 @@ def execute_run(spec: dict, out_dir: str, cache_dir: str | None, analyse: bool =
     dict
         ``{"dirname", "state": "done"|"failed"|"skipped-failed", "wall_s", "error"}``.
     """
-    from dem.config import config_from_mapping
     from dem.worker import EngineError
+
+    from .sections import config_from_mapping
 
     run_dir = Path(out_dir) / spec["dirname"]
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -526,27 +526,19 @@ def execute_run(spec: dict, out_dir: str, cache_dir: str | None, analyse: bool =
         progress = _ProgressFile(run_dir)
         try:
             from dem.checkpoint import DEFAULT_INTERVAL_S, has_checkpoint
+            from .sections import Launch, run_section
             resume = has_checkpoint(run_dir)
             every = float(opts.get("checkpoint_interval_s", DEFAULT_INTERVAL_S))
             if resume and every == 0:
                 every = DEFAULT_INTERVAL_S
             status["resumed_from_checkpoint"] = bool(resume)
             _write_json(run_dir / STATUS, status)
-            extra = tuple(opts.get("extra_commands", ()))
-            if int(opts.get("np", 1)) > 1:
-                from dem.mpirun import run_section_mpi
-                run_section_mpi(cfg, run_dir, np=int(opts["np"]), cache_dir=cache_dir,
-                                extra_commands=extra, timeout_s=opts.get("timeout_s"), resume=resume,
-                                checkpoint_every_s=every or None)
-            elif every > 0:
-                from dem.checkpoint import run_section_checkpointed
-                run_section_checkpointed(cfg, run_dir, cache_dir=cache_dir, extra_commands=extra,
-                                         progress=progress, timeout_s=opts.get("timeout_s"),
-                                         checkpoint_every_s=every, resume=resume)
-            else:
-                from dem.worker import run_section
-                run_section(cfg, run_dir, cache_dir=cache_dir, extra_commands=extra,
-                            progress=progress, timeout_s=opts.get("timeout_s"))
+            how = Launch(np=int(opts.get("np", 1)), checkpoint_every_s=every or None, resume=resume,
+                         timeout_s=opts.get("timeout_s"))
+            # an MPI run's rank 0 writes its own progress.json
+            run_section(cfg, run_dir, how, cache_dir=cache_dir,
+                        extra_commands=tuple(opts.get("extra_commands", ())),
+                        progress=None if how.mode == "mpi" else progress)
         except (EngineError, ParameterError, Exception) as err:  # noqa: BLE001 — record, never raise
             status.update({"state": "failed", "finished": _now(), "wall_s": time.perf_counter() - t0,
                            "error_type": type(err).__name__,

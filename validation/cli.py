@@ -16,7 +16,7 @@ from continuum.validate import ParameterError
 # Modules that define ``register(subparsers)``; each adds its own subcommands.
 COMMAND_MODULES = (
     "continuum.cli",
-    "dem.cli",
+    "validation.dem_cli",
     "coupling.cli",
     "validation.commands",
     "validation.batch_cli",

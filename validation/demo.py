@@ -56,7 +56,7 @@ DEMO_CONFIG = {
 
 def demo_config(flow_s: float | None = None, permeability_scale: float | None = None):
     """The demo's SectionConfig (validated by dem/config.py and coupling/params.py)."""
-    from dem.config import config_from_mapping
+    from .sections import config_from_mapping
     mapping = copy.deepcopy(DEMO_CONFIG)
     if flow_s is not None:
         mapping["protocol"]["flow_s"] = float(flow_s)
@@ -98,7 +98,7 @@ def run_demo(out_dir="runs/demo", use_cache: bool = True, flow_s: float | None =
     dem.worker.EngineError
         If LIGGGHTS fails (the message carries the log tail).
     """
-    from dem.worker import run_section
+    from .sections import run_section
     from .report import write_report
     cfg = demo_config(flow_s, permeability_scale)
     out_dir = Path(out_dir)

@@ -5,13 +5,13 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from dem.config import config_from_mapping
+from validation.sections import config_from_mapping
 
 
 @pytest.mark.engine
 @pytest.mark.slow
 def test_coupled_section_writes_fields_and_pressure_drops(tmp_path):
-    from dem.worker import run_section
+    from validation.sections import run_section
 
     cfg = config_from_mapping({
         "geometry": {"section_length_m": 3e-3},
@@ -58,7 +58,7 @@ def test_compiled_force_moves_the_beads_as_liggghts_implicit_fix(tmp_path, monke
     are the same arithmetic, the weight added at another point of each bead's force sum: a
     coupled run of an opening section gives the same binned fields and pressures to round-off
     (measured: c and v̄ bit-identical, p within 1e-15 relative)."""
-    from dem.worker import run_section
+    from validation.sections import run_section
 
     cfg = config_from_mapping({
         "geometry": {"section_length_m": 3e-3},

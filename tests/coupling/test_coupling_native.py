@@ -228,8 +228,7 @@ def test_coupled_worker_sequence_does_not_import_numba():
 def test_real_coupled_dem_worker_runs_without_numba(tmp_path):
     """dem's real run path (LIGGGHTS in a worker, the [air] hook refreshing every step): the
     worker process never imports numba or llvmlite and runs the AOT extension."""
-    from dem.config import config_from_mapping
-    from dem.worker import run_section
+    from validation.sections import config_from_mapping, run_section
 
     assert native.ensure_built() is not None
     cfg = config_from_mapping({

@@ -5,9 +5,9 @@ import json
 import numpy as np
 import pytest
 
-from dem.config import config_from_mapping
+from validation.sections import config_from_mapping
 from dem.deck import build_deck
-from dem.worker import run_section
+from validation.sections import run_section
 
 TINY = {"material": {"diameters_m": [0.5e-3, 0.55e-3], "number_weights": [0.5, 0.5]},
         "geometry": {"section_length_m": 5e-3, "aperture_m": 2.6e-3},

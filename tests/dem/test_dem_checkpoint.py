@@ -107,9 +107,7 @@ def test_killed_coupled_run_resumes_bit_identically(tmp_path, kill_stage):
 def test_checkpointed_runner_reproduces_dems_own_run(tmp_path):
     """dem/checkpoint.py runs dem/run.py's protocol with checkpoints added; with none due it
     must write exactly what dem's own runner writes (guards against the two drifting apart)."""
-    from dem.checkpoint import run_section_checkpointed
-    from dem.config import load_config
-    from dem.worker import run_section
+    from validation.sections import Launch, load_config, run_section
 
     cfg_path = tmp_path / "tiny.toml"
     cfg_path.write_text(TINY)
@@ -117,7 +115,7 @@ def test_checkpointed_runner_reproduces_dems_own_run(tmp_path):
     cache = tmp_path / "cache"
     run_section(cfg, tmp_path / "warm", cache_dir=cache)           # both below start from the cache
     sd = run_section(cfg, tmp_path / "dem", cache_dir=cache)
-    sc = run_section_checkpointed(cfg, tmp_path / "ck", cache_dir=cache, checkpoint_every_s=1e3)
+    sc = run_section(cfg, tmp_path / "ck", Launch(checkpoint_every_s=1e3), cache_dir=cache)
     assert sc["checkpoints"]["written"] == 0
     volatile = {"wall_time_s", "particle_steps_per_s", "checkpoints", "settle_wall_s", "in_run_hooks"}
     assert set(sd) == set(sc) - {"checkpoints"}

@@ -17,10 +17,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from dem.config import config_from_mapping
-from dem.mpirun import mpirun_command, run_section_mpi
+from dem.mpirun import mpirun_command
 from dem.run import DECK_VERSION
-from dem.worker import run_section
+from validation.sections import Launch, config_from_mapping, run_section
 
 TINY = {"material": {"diameters_m": [0.5e-3, 0.55e-3], "number_weights": [0.5, 0.5]},
         "geometry": {"section_length_m": 4e-3, "aperture_m": 2.6e-3},
@@ -46,7 +45,7 @@ def test_np2_matches_np1_from_the_same_bed(tmp_path):
     k2 = cfg.packing_key({"deck_version": DECK_VERSION, "nprocs": 2})
     for ext in (".restart", ".json"):
         shutil.copy(cache / f"{k1}{ext}", cache / f"{k2}{ext}")
-    s2 = run_section_mpi(cfg, tmp_path / "np2", np=2, cache_dir=cache)
+    s2 = run_section(cfg, tmp_path / "np2", Launch(np=2), cache_dir=cache)
     assert s2["from_cache"] and s2["packing_key"] == k2
     log = (tmp_path / "np2" / "log.liggghts").read_text()
     assert "1 by 1 by 2 MPI processor grid" in log          # decomposed along z

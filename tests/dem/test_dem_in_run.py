@@ -11,7 +11,7 @@ import pytest
 
 from dem.config import config_from_mapping
 from dem.run import IN_RUN_ENV
-from dem.worker import run_section
+from dem.launcher import launch_section
 
 TINY = {"material": {"diameters_m": [0.5e-3, 0.55e-3], "number_weights": [0.5, 0.5]},
         "geometry": {"section_length_m": 4e-3, "aperture_m": 2.6e-3},
@@ -76,7 +76,7 @@ def test_in_run_hook_sees_what_the_chunked_loop_sees(tmp_path, monkeypatch, watc
     runs = {}
     for mode in ("1", "0"):
         monkeypatch.setenv(IN_RUN_ENV, mode)
-        s = run_section(cfg, tmp_path / f"run{mode}", cache_dir=cache,
+        s = launch_section(cfg, tmp_path / f"run{mode}", cache_dir=cache,
                         hook_paths=[f"{watcher_path}:Watcher"])
         assert s["hooks_in_run"] is (mode == "1")
         runs[mode] = (np.array(s["watcher"]["rows"]), s)
@@ -99,7 +99,7 @@ def test_exception_inside_a_run_is_raised_when_the_run_returns(tmp_path, monkeyp
     from dem.worker import EngineError
 
     with pytest.raises(EngineError, match="ValueError: watcher: deliberate failure at step") as err:
-        run_section(config_from_mapping(TINY), tmp_path / "run", cache_dir=tmp_path / "cache",
+        launch_section(config_from_mapping(TINY), tmp_path / "run", cache_dir=tmp_path / "cache",
                     hook_paths=[f"{watcher_path}:FailingWatcher"])
     assert isinstance(err.value.__cause__, ValueError)      # the hook's own exception, unwrapped
     assert "run_section_inprocess" in str(err.value)         # raised by the run loop, not lost

@@ -15,7 +15,7 @@ import pytest
 
 from dem.config import config_from_mapping
 from dem.deck import build_deck
-from dem.worker import run_section
+from dem.launcher import launch_section
 
 pytestmark = [pytest.mark.engine, pytest.mark.slow]
 
@@ -48,7 +48,7 @@ def wide(tmp_path_factory, cache):
     """3 mm section, δ = 1.5 mm ≈ 8.6 d: plugged 4 ms, then 25 ms of flow."""
     run_dir = tmp_path_factory.mktemp("wide")
     cfg = tiny()
-    return cfg, run_dir, run_section(cfg, run_dir, cache_dir=cache)
+    return cfg, run_dir, launch_section(cfg, run_dir, cache_dir=cache)
 
 
 def test_packing_fraction(wide):
@@ -116,7 +116,7 @@ def test_cached_start_is_the_same_bed(wide, cache, tmp_path):
     cfg, run_dir, _ = wide
     again = config_from_mapping({**cfg.to_mapping(), "protocol": {**cfg.to_mapping()["protocol"], "flow_s": 0.0}},
                                 load_extensions=False)
-    s = run_section(again, tmp_path, cache_dir=cache)
+    s = launch_section(again, tmp_path, cache_dir=cache)
     assert s["from_cache"]
     a, b = np.load(run_dir / "settled.npz"), np.load(tmp_path / "settled.npz")
     assert np.array_equal(a["positions_m"], b["positions_m"])
@@ -129,7 +129,7 @@ def test_small_aperture_jams(wide, tmp_path, cache):
     q_wide = s_wide["outlet"]["mean_q_m_s"]
     small = tiny(section_m=1.5e-3, aperture_m=0.44e-3, flow_s=0.015,
                  geometry={"allow_small_aperture": True})
-    s_small = run_section(small, tmp_path / "small", cache_dir=cache)
+    s_small = launch_section(small, tmp_path / "small", cache_dir=cache)
     q_small = s_small["outlet"]["mean_q_m_s"]
     assert q_small < 0.05 * q_wide, (q_small, q_wide)   # jammed (a few beads may escape first)
     assert s_small["outlet"]["mass_out_total_kg"] < 0.02 * s_wide["outlet"]["mass_out_total_kg"]
@@ -140,7 +140,7 @@ def test_same_seed_same_result(tmp_path):
     cfg = tiny(section_m=1e-3, flow_s=0.003, protocol={"static_s": 1e-3, "settle_min_s": 0.01})
     runs = []
     for name in ("a", "b"):
-        s = run_section(cfg, tmp_path / name, use_cache=False, hook_paths=["dem.hooks:StageRecorder"])
+        s = launch_section(cfg, tmp_path / name, use_cache=False, hook_paths=["dem.hooks:StageRecorder"])
         runs.append((np.load(tmp_path / name / "settled.npz"), s))
     # the hook contract: commands issued (its variable works), start once, stage_started for
     # static then flow, after_steps every interval_steps steps of each stage, finish merged
@@ -171,7 +171,7 @@ def test_janssen_screening_with_sliding_wall(tmp_path):
                      "allow_small_aperture": True, "cone_half_angle_deg": 90.0, "headroom_m": 2e-3},
         "protocol": {"flow_s": 0.0, "static_s": 10e-3, "wall_shear_m_s": 1e-3},
         "output": {"snapshot_interval_s": 0.0}}, load_extensions=False)
-    s = run_section(cfg, tmp_path, use_cache=False)
+    s = launch_section(cfg, tmp_path, use_cache=False)
     st = s["settled"]
     loads = np.array([float(r["base_load_n"]) for r in csv.DictReader(open(tmp_path / "outlet_flow.csv"))])
     assert loads[1] > 0.9 * st["bed_weight_n"]              # before sliding: ≈ full weight
@@ -194,12 +194,12 @@ def test_cohesive_section_packs_dry_then_holds_and_flows(tmp_path):
     deck = build_deck(cfg)
     assert deck.fill[0].endswith("cohesionEnergyDensity peratomtypepair 2 0 0 0 0")
     assert deck.cohesion_on[0].endswith("peratomtypepair 2 30000 30000 30000 30000")
-    s = run_section(cfg, tmp_path / "a", cache_dir=tmp_path / "cache")
+    s = launch_section(cfg, tmp_path / "a", cache_dir=tmp_path / "cache")
     assert s["settled"]["n_beads"] == s["n_beads_requested"]      # nothing lost
     assert s["outlet"]["mass_out_while_plugged_kg"] == 0.0 and s["outlet"]["mass_out_total_kg"] > 0
     other = tiny(section_m=1e-3, flow_s=0.0, material=coh(1e4), geometry={"drop_gap_m": 0.3e-3},
                  protocol={"static_s": 1e-3, "settle_min_s": 0.01}, output={"snapshot_interval_s": 0.0})
     assert other.packing_key() == cfg.packing_key()
-    assert run_section(other, tmp_path / "b", cache_dir=tmp_path / "cache")["from_cache"]
+    assert launch_section(other, tmp_path / "b", cache_dir=tmp_path / "cache")["from_cache"]
     dry = tiny(section_m=1e-3, geometry={"drop_gap_m": 0.3e-3}, protocol={"static_s": 1e-3, "settle_min_s": 0.01})
     assert dry.packing_key() != cfg.packing_key()                 # sjkr in the pair style or not

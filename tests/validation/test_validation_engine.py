@@ -18,8 +18,8 @@ TINY = {
 
 @pytest.mark.engine
 def test_tiny_coupled_run_end_to_end(tmp_path):
-    from dem.config import config_from_mapping
-    from dem.worker import run_section
+    from validation.sections import config_from_mapping
+    from validation.sections import run_section
     run = tmp_path / "run"
     run_section(config_from_mapping(TINY), run, cache_dir=tmp_path / "cache")
     fields = load_fields(run)                   # the coupling's file satisfies the contract

@@ -1,5 +1,8 @@
 """``granpipe dem …``: write a section's deck, or run it (SPEC §6).
 
+An application module: the run goes through the one launcher with the application's config
+tables and hooks (validation/sections.py), which dem/ itself never names.
+
 - ``granpipe dem deck CONFIG [--out DIR]`` writes deck.liggghts + cone.stl + plug.stl, runnable
   there with ``liggghts -in deck.liggghts``;
 - ``granpipe dem run CONFIG --out DIR`` runs the section in a worker process with a progress
@@ -10,26 +13,12 @@ from __future__ import annotations
 import sys
 
 
-def _progress_printer(stream=sys.stderr):
-    def show(rec):
-        rate = rec.get("particle_steps_per_s", float("nan"))
-        eta = rec.get("eta_s", float("nan"))
-        total = rec.get("total_steps") or 0
-        frac = min(1.0, rec["done_steps"] / total) if total else 0.0
-        bar = "#" * int(20 * frac) + "-" * (20 - int(20 * frac))
-        eta_txt = (f"{eta:6.0f} s" if eta == eta
-                   else "until settled" if rec["stage"] == "settle" else "     ? s")
-        stream.write(f"\r{rec['stage']:>6} [{bar}] t_sim = {rec['time_s'] * 1e3:8.2f} ms  "
-                     f"{rate:9.3g} particle-steps/s  ETA {eta_txt}")
-        stream.flush()
-    return show
-
-
 def _cmd_deck(args) -> int:
     from pathlib import Path
 
-    from dem.config import load_config
     from dem.deck import build_deck
+
+    from validation.sections import load_config
 
     cfg = load_config(args.config, load_extensions=False)
     out = Path(args.out)
@@ -43,17 +32,26 @@ def _cmd_deck(args) -> int:
 def _cmd_run(args) -> int:
     import json
 
-    from dem.config import load_config
-    from dem.worker import EngineError, run_section
+    from dem.checkpoint import read_checkpoint
+    from dem.output import progress_printer
+    from dem.worker import EngineError
+
+    from validation.sections import Launch, load_config, run_section
 
     cfg = load_config(args.config)
-    try:
-        from dem.checkpoint import run_for_cli, wants_checkpoint_path
-        if wants_checkpoint_path(args):     # --resume / --checkpoint-every-s / --np (dem/checkpoint.py)
-            summary = run_for_cli(cfg, args, progress=None if args.quiet else _progress_printer())
+    # --resume / --checkpoint-every-s / --np: how the section runs (dem/launcher.py)
+    how = Launch(np=args.np, checkpoint_every_s=args.checkpoint_every_s, resume=args.resume)
+    if args.resume:
+        ck = read_checkpoint(args.out)
+        if ck is None:
+            print(f"granpipe dem run: no checkpoint in {args.out}: starting from the beginning",
+                  file=sys.stderr)
         else:
-            summary = run_section(cfg, args.out, cache_dir=args.cache_dir, use_cache=not args.no_cache,
-                                  progress=None if args.quiet else _progress_printer())
+            print(f"granpipe dem run: resuming from step {ck['step']} ({ck['stage']} stage, "
+                  f"t = {ck['time_s'] * 1e3:.3f} ms)", file=sys.stderr)
+    try:
+        summary = run_section(cfg, args.out, how, cache_dir=args.cache_dir, use_cache=not args.no_cache,
+                              progress=None if args.quiet else progress_printer())
     except EngineError as err:
         print(f"\ngranpipe dem run: engine failed: {err}", file=sys.stderr)
         return 3
@@ -95,7 +93,7 @@ def register(subparsers) -> None:
     run.add_argument("--no-cache", action="store_true", help="neither read nor write the packing cache")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
     run.add_argument("--json", action="store_true", help="print the summary as one JSON object")
-    # --resume, --checkpoint-every-s, --np: handled by dem/checkpoint.py:run_for_cli
+    # --resume, --checkpoint-every-s, --np: how the section runs (dem/launcher.py:Launch)
     run.add_argument("--checkpoint-every-s", type=float, default=None, metavar="S",
                      help="write a checkpoint (LIGGGHTS restart + air state) every S simulated seconds "
                           "of the static and flow stages (default with --resume: 0.01)")
