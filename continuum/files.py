@@ -6,7 +6,8 @@ system), flushes it to disk, and ``os.replace``-s it into place. A kill at any m
 worst a hidden ``.NAME.*.tmp`` beside the result, never a truncated result.
 
 It lives in continuum/ beside :mod:`continuum.validate` because continuum/ is the foundation
-package that depends on no other.
+package that depends on no other. So does :func:`cache_dir`, the one place that says where
+granpipe's caches are.
 """
 from __future__ import annotations
 
@@ -19,7 +20,18 @@ from pathlib import Path
 import numpy as np
 
 __all__ = ["atomic_write", "atomic_write_text", "atomic_write_json", "atomic_save_npz",
-           "jsonable"]
+           "jsonable", "cache_dir", "CACHE_ENV"]
+
+# granpipe's caches under ~/.cache/granpipe, each movable by its environment variable:
+# settled packings (dem/run.py) and compiled helpers (the callback shim, the AOT kernels).
+CACHE_ENV = {"packings": "GRANPIPE_CACHE", "native": "GRANPIPE_NATIVE_CACHE"}
+
+
+def cache_dir(kind: str) -> Path:
+    """The directory of one of granpipe's caches (:data:`CACHE_ENV`): the path in its
+    environment variable if set, else ``~/.cache/granpipe/<kind>``."""
+    env = os.environ.get(CACHE_ENV[kind])
+    return Path(env) if env else Path.home() / ".cache" / "granpipe" / kind
 
 
 def _umask() -> int:

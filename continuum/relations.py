@@ -28,6 +28,9 @@ GRAVITY_M_S2 = 9.81                 # g, m/s²
 GRAIN_DENSITY_KG_M3 = 2500.0        # ρ, kg/m³
 GRAIN_DIAMETER_M = 175e-6           # d, m
 C_MAX_ASSUMED = 0.63                # static packing fraction the paper assumes (SPEC §1)
+# Numerical cap on c where the air sees it (drag, open fraction 1 − c, face fluxes): a bin
+# whose beads overlap its walls can read c > 1; 1 − c is held at 0.05 so drag stays finite.
+PARTICLE_FRACTION_CAP = 0.95
 TUBE_RADIUS_M = 1.5e-3              # R, m
 TUBE_LENGTH_M = 1.25                # L, m
 
@@ -38,10 +41,29 @@ def mixture_sound_speed(c, p=P0_PA, gamma=GAMMA_AIR, rho=GRAIN_DENSITY_KG_M3):
     return np.sqrt(gamma * np.asarray(p, dtype=float) / (rho * c * (1.0 - c)))
 
 
+def carman_kozeny(c, d, scale=1.0):
+    """s (1 − c)³ d² / (180 c²), m²: the one Carman–Kozeny expression (SPEC §4.5).
+
+    Plain arithmetic, so the same expression serves floats, numpy arrays and compiled code
+    (continuum/tube.py compiles it with numba; coupling/_kernels_air.py's
+    ``carman_kozeny_bins`` is its compiled per-bin twin, tested equal).
+    """
+    one_c = 1.0 - c
+    return scale * one_c * one_c * one_c * d * d / (180.0 * c * c)
+
+
 def carman_kozeny_permeability(c, d=GRAIN_DIAMETER_M):
     """Carman–Kozeny permeability K, m², at particle fraction c for bead diameter d (SPEC §4.5)."""
+    return carman_kozeny(np.asarray(c, dtype=float), np.asarray(d, dtype=float))
+
+
+def permeability_m2(c, fixed_m2=None, scale=1.0, d=GRAIN_DIAMETER_M):
+    """The permeability choice (SPEC §4.5, §7): K = ``fixed_m2`` everywhere if given, else
+    Carman–Kozeny at c; either times ``scale`` (SPEC §7's permeability scaling). m², shape of c."""
     c = np.asarray(c, dtype=float)
-    return (1.0 - c) ** 3 * np.asarray(d, dtype=float) ** 2 / (180.0 * c ** 2)
+    if fixed_m2 is not None:
+        return np.full_like(c, fixed_m2 * scale)
+    return scale * carman_kozeny_permeability(c, d)
 
 
 def pressure_diffusivity(K, c, p=P0_PA, gamma=GAMMA_AIR, eta=AIR_VISCOSITY_PA_S):

@@ -377,10 +377,8 @@ class TubeParams:
 
     def permeability_at(self, c):
         """K(c), m² (constant or Carman–Kozeny, times ``permeability_scale``)."""
-        c = np.asarray(c, dtype=float)
-        if self.permeability_m2 is not None:
-            return np.full_like(c, self.permeability_m2 * self.permeability_scale)
-        return self.permeability_scale * rel.carman_kozeny_permeability(c, self.grain_diameter_m)
+        return rel.permeability_m2(c, self.permeability_m2, self.permeability_scale,
+                                   self.grain_diameter_m)
 
     def replace(self, **changes) -> "TubeParams":
         return dataclasses.replace(self, **changes)
@@ -451,13 +449,15 @@ def _eos_pressure(m, c, p0, rho_a0, gamma):
     return p0 * ((m / (1.0 - c)) / rho_a0) ** gamma
 
 
+_carman_kozeny = njit(cache=True)(rel.carman_kozeny)
+
+
 @njit(cache=True)
 def _permeability(c, k_const, k_scale, d):
     """K at particle fraction c, m²: constant if k_const > 0, else Carman–Kozeny."""
     if k_const > 0.0:
         return k_const * k_scale
-    one_c = 1.0 - c
-    return k_scale * one_c * one_c * one_c * d * d / (180.0 * c * c)
+    return _carman_kozeny(c, d, k_scale)
 
 
 @njit(cache=True)

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from continuum.relations import PARTICLE_FRACTION_CAP
+
 OPEN = 0
 CLOSED = 1
 
@@ -186,7 +188,7 @@ def force_coefficients(c, grain_velocity_m_s, pressure_gradient_pa_m, permeabili
     b = np.empty(n)
     for j in range(n):
         cj = c[j]
-        clipped = min(max(cj, c_floor), 0.95)
+        clipped = min(max(cj, c_floor), PARTICLE_FRACTION_CAP)
         beta = viscosity_pa_s * (1.0 - clipped) ** 2 / permeability_m2[j]
         c_eff = max(cj, c_floor)
         b[j] = beta / c_eff

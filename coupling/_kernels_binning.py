@@ -20,6 +20,8 @@ import math
 
 import numpy as np
 
+from continuum.relations import PARTICLE_FRACTION_CAP
+
 _PI_3 = math.pi / 3.0
 
 
@@ -182,7 +184,7 @@ def bin_averages(volume_m3, volume_velocity_m4_s, face_area_m2, face_flux_m3_s, 
     for f in range(face_area_m2.shape[0]):
         area = face_area_m2[f]
         v_face = face_flux_m3_s[f] / area if area > 0.0 else 0.0
-        w[f] = (1.0 - min(area / tube_area_m2, 0.95)) * v_face
+        w[f] = (1.0 - min(area / tube_area_m2, PARTICLE_FRACTION_CAP)) * v_face
     return c, v, w
 
 

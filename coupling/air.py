@@ -43,6 +43,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from continuum.relations import PARTICLE_FRACTION_CAP
 from coupling import _kernels_air as _src
 from coupling._kernels_air import CLOSED, OPEN
 from coupling.native import kernel as _kernel
@@ -108,7 +109,7 @@ class AirColumn:
         c = np.asarray(particle_fraction, dtype=float)
         if c.shape != (self.n_bins,):
             raise ValueError(f"particle_fraction has shape {c.shape}, expected ({self.n_bins},)")
-        self.phi = 1.0 - np.minimum(c, 0.95)
+        self.phi = 1.0 - np.minimum(c, PARTICLE_FRACTION_CAP)
         if initial_pressure_pa is None:
             self.pressure_pa = np.full(self.n_bins, self.p_ref_pa)
         else:
@@ -137,7 +138,7 @@ class AirColumn:
         """
         c = np.asarray(particle_fraction, dtype=float)
         # Porosity kept ≥ 0.05: a bin can never be solid; guards a pathological overlap burst.
-        self.phi = 1.0 - np.minimum(c, 0.95)
+        self.phi = 1.0 - np.minimum(c, PARTICLE_FRACTION_CAP)
         self.velocity_m_s = np.asarray(grain_velocity_m_s, dtype=float)
         self.permeability_m2 = permeability_per_bin(c, self.params)
         if face_advection_m_s is None:

@@ -34,7 +34,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from continuum.relations import GRAIN_DENSITY_KG_M3
+from continuum.relations import GRAIN_DENSITY_KG_M3, PARTICLE_FRACTION_CAP
 from coupling import _kernels_air
 from coupling.native import kernel as _kernel
 
@@ -48,7 +48,7 @@ __all__ = ["bin_force_coefficients", "drag_coefficient_per_volume", "CouplingInt
 
 def drag_coefficient_per_volume(c, permeability_m2, viscosity_pa_s, c_floor):
     """β = η_a (1 − c)² / K, Pa·s/m² (force per unit mixture volume per unit slip velocity)."""
-    c = np.clip(np.asarray(c, dtype=float), c_floor, 0.95)
+    c = np.clip(np.asarray(c, dtype=float), c_floor, PARTICLE_FRACTION_CAP)
     return viscosity_pa_s * (1.0 - c) ** 2 / np.asarray(permeability_m2, dtype=float)
 
 

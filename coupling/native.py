@@ -59,12 +59,16 @@ import sys
 import threading
 from pathlib import Path
 
+from continuum import files
+
 __all__ = ["native_enabled", "KERNEL_MODULES", "cache_dir", "build_key", "extension_path", "native_module",
            "ensure_built", "build", "kernel", "jit_function", "native_function", "WorkerImports",
            "main"]
 
 #: kernel-source modules compiled into the extension (numba-free; see module docstring)
 KERNEL_MODULES = ("coupling._kernels_binning", "coupling._kernels_air")
+#: modules whose constants the kernels read (frozen into the compiled code): hashed too
+KERNEL_CONSTANT_MODULES = ("continuum.relations",)
 _PREFIX = "granpipe_native_"
 _BUILD_TIMEOUT_S = 900.0
 
@@ -78,9 +82,8 @@ _jit_modules: dict = {}
 # ----------------------------------------------------------------------------- where
 def cache_dir() -> Path:
     """Directory of the built extension: ``$GRANPIPE_NATIVE_CACHE``, else
-    ``~/.cache/granpipe/native`` (as dem/callback.py's ``native_cache_dir``)."""
-    env = os.environ.get("GRANPIPE_NATIVE_CACHE")
-    return Path(env) if env else Path.home() / ".cache" / "granpipe" / "native"
+    ``~/.cache/granpipe/native`` (:func:`continuum.files.cache_dir`)."""
+    return files.cache_dir("native")
 
 
 def native_enabled() -> bool:
@@ -135,7 +138,7 @@ def _versions() -> dict:
 def build_key() -> str:
     """Hash naming the extension: kernel sources, this file, versions, ABI, CPU (16 hex)."""
     h = hashlib.sha256()
-    for path in [_source_file(m) for m in KERNEL_MODULES] + [Path(__file__)]:
+    for path in [_source_file(m) for m in KERNEL_MODULES + KERNEL_CONSTANT_MODULES] + [Path(__file__)]:
         h.update(path.name.encode())
         h.update(path.read_bytes())
     for key, value in sorted(_versions().items()):

@@ -56,6 +56,8 @@ import subprocess
 import tempfile
 from pathlib import Path
 
+from continuum.files import cache_dir
+
 __all__ = ["PYTHON_STEP_TYPE", "SHIM_ERRORS", "load_shim", "shim_error", "native_cache_dir",
            "SHIM_SOURCE"]
 
@@ -216,8 +218,7 @@ _state: dict = {}
 
 def native_cache_dir() -> Path:
     """Where compiled helpers live: ``$GRANPIPE_NATIVE_CACHE``, else ``~/.cache/granpipe/native``."""
-    env = os.environ.get("GRANPIPE_NATIVE_CACHE")
-    return Path(env) if env else Path.home() / ".cache" / "granpipe" / "native"
+    return cache_dir("native")
 
 
 def _mpi_include_dirs() -> list[str]:

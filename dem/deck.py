@@ -41,6 +41,7 @@ import dataclasses
 import math
 from pathlib import Path
 
+from continuum.relations import GRAVITY_M_S2
 from dem.config import SectionConfig
 from dem.geometry import (SectionLayout, cone_frustum_mesh, cone_height_m, cone_volume_m3,
                           disc_mesh, write_stl)
@@ -49,8 +50,7 @@ __all__ = ["Deck", "build_deck", "section_layout", "bead_count", "CONE_FILE", "P
            "GRAVITY_FIX", "GRAVITY_M_S2"]
 
 CONE_FILE = "cone.stl"
-GRAVITY_FIX = "gravi"      # the deck's `fix gravity` (the air coupling may fold it into its force)
-GRAVITY_M_S2 = 9.81        # along −z
+GRAVITY_FIX = "gravi"      # the deck's `fix gravity`, GRAVITY_M_S2 along −z (a hook may fold it into its force)
 PLUG_FILE = "plug.stl"
 SETTLED_DUMP = "settled.dump"
 # settle criterion (dem/run.py): the loose top layer may move this many times faster than the

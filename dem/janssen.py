@@ -30,6 +30,8 @@ import math
 import numpy as np
 from scipy.optimize import curve_fit
 
+from continuum.relations import GRAVITY_M_S2
+
 __all__ = ["janssen_stress_pa", "fit_janssen", "slab_stress_profile", "StressProfileHook",
            "apparent_mass_ratio", "janssen_length_from_ratio", "fit_janssen_base_loads"]
 
@@ -50,7 +52,7 @@ def janssen_length_from_ratio(ratio: float, column_m: float) -> float:
                         1e4 * column_m))
 
 
-def fit_janssen_base_loads(column_m, base_load_n, bulk_density_kg_m3, tube_radius_m, g=9.81):
+def fit_janssen_base_loads(column_m, base_load_n, bulk_density_kg_m3, tube_radius_m, g=GRAVITY_M_S2):
     """Least-squares λ (m) of F(H) = ρ_b g π R² λ (1 − exp(−H/λ)) to base loads (N) vs H (m)."""
     H = np.asarray(column_m, float)
     F = np.asarray(base_load_n, float)
@@ -63,13 +65,13 @@ def fit_janssen_base_loads(column_m, base_load_n, bulk_density_kg_m3, tube_radiu
     return float(popt[0]) * h_ref
 
 
-def janssen_stress_pa(depth_m, bulk_density_kg_m3: float, length_m: float, g: float = 9.81):
+def janssen_stress_pa(depth_m, bulk_density_kg_m3: float, length_m: float, g: float = GRAVITY_M_S2):
     """σ_zz(h) = ρ_b g λ (1 − exp(−h/λ)), Pa."""
     h = np.asarray(depth_m, float)
     return bulk_density_kg_m3 * g * length_m * (1.0 - np.exp(-h / length_m))
 
 
-def fit_janssen(depth_m, sigma_zz_pa, bulk_density_kg_m3: float, g: float = 9.81) -> float:
+def fit_janssen(depth_m, sigma_zz_pa, bulk_density_kg_m3: float, g: float = GRAVITY_M_S2) -> float:
     """Least-squares λ (m) of :func:`janssen_stress_pa` with ρ_b fixed. Shapes (n,), (n,)."""
     depth_m = np.asarray(depth_m, float)
     sigma_zz_pa = np.asarray(sigma_zz_pa, float)
@@ -154,7 +156,7 @@ class StressProfileHook:
             "bulk_density_kg_m3": rho_b, "column_top_m": top,
             "janssen_length_m": lam, "friction_wall": mu_w,
             "K_janssen": lay.tube_radius_m / (2 * mu_w * lam),
-            "hydrostatic_bottom_pa": rho_b * 9.81 * float(depth.max()),
+            "hydrostatic_bottom_pa": rho_b * GRAVITY_M_S2 * float(depth.max()),
             "stress_ratio_rr_zz_deep": float(np.median(srr[depth > depth.max() / 2] /
                                                        szz[depth > depth.max() / 2])),
         }

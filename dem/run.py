@@ -60,6 +60,7 @@ from pathlib import Path
 
 import numpy as np
 
+from continuum import files
 from dem.config import SectionConfig, to_toml
 from dem.deck import GRAVITY_M_S2, Deck, build_deck
 from dem.hooks import hook_name, hook_stages
@@ -70,7 +71,6 @@ __all__ = ["run_section_inprocess", "default_cache_dir", "packing_fraction_slab"
            "column_top_m", "SettleError", "BlowUpError", "DECK_VERSION"]
 
 DECK_VERSION = 6            # bump when deck generation changes what a packing looks like
-GRAVITY = GRAVITY_M_S2
 BLOWUP_SPEED_M_S = 20.0     # a granular column under gravity never gets near this
 BLOWUP_CHECK_STEPS = 50     # a blow-up does not heal: checking every 50 steps catches it
 IN_RUN_ENV = "GRANPIPE_IN_RUN"   # "0": drive in_run hooks with `run N` chunks anyway (comparisons)
@@ -85,8 +85,8 @@ class BlowUpError(RuntimeError):
 
 
 def default_cache_dir() -> Path:
-    env = os.environ.get("GRANPIPE_CACHE")
-    return Path(env) if env else Path.home() / ".cache" / "granpipe" / "packings"
+    """The settled-packing cache: ``$GRANPIPE_CACHE``, else ``~/.cache/granpipe/packings``."""
+    return files.cache_dir("packings")
 
 
 # ----------------------------------------------------------------------------- kernels
@@ -364,7 +364,7 @@ def settled_measurements(engine, cfg: SectionConfig, deck: Deck) -> dict:
     z_hi = top - 3 * d_mean
     phi = packing_fraction_slab(x[:, 2], r, z_lo, z_hi, lay.tube_radius_m) if z_hi > z_lo + d_mean else float("nan")
     base = engine.variable("base_load_n")   # current only if the last run computed forces
-    weight = float(m.sum()) * GRAVITY
+    weight = float(m.sum()) * GRAVITY_M_S2
     return {"n_beads": int(x.shape[0]), "packing_fraction": phi,
             "packing_slab_m": [z_lo, z_hi], "column_top_m": top,
             "column_length_m": top - lay.z_cone_top_m, "base_load_n": base,

@@ -32,6 +32,8 @@ from pathlib import Path
 
 import numpy as np
 
+from continuum.relations import GRAVITY_M_S2 as G
+
 
 def _cfg(tables):
     from dem.config import config_from_mapping
@@ -58,20 +60,20 @@ def janssen(args):
               f"ratio {st['apparent_mass_ratio']:.3f}", flush=True)
     H, F, W, phi = map(np.array, zip(*rows))
     # bulk density from the weight of each column (cone-less flat base: W = ρ_b g π R² H)
-    rho_b = float(np.mean(W / (9.81 * math.pi * R ** 2 * H)))
+    rho_b = float(np.mean(W / (G * math.pi * R ** 2 * H)))
     lam = fit_janssen_base_loads(H, F, rho_b, R)
     mu_w = 0.4
     K = R / (2 * mu_w * lam)
     print(f"Janssen fit: rho_b = {rho_b:.1f} kg/m3, lambda = {lam * 1e3:.3f} mm, K_J = R/(2 mu_w lambda) = {K:.3f} "
-          f"(mu_w = {mu_w}); saturation load rho_b g pi R^2 lambda = {rho_b * 9.81 * math.pi * R ** 2 * lam * 1e6:.2f} uN")
+          f"(mu_w = {mu_w}); saturation load rho_b g pi R^2 lambda = {rho_b * G * math.pi * R ** 2 * lam * 1e6:.2f} uN")
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     fig, ax = plt.subplots(figsize=(5, 3.5))
     hh = np.linspace(0, H.max() * 1.1, 100)
     ax.plot(H * 1e3, F * 1e6, "o", label="DEM, base load (wall sliding)")
-    ax.plot(hh * 1e3, rho_b * 9.81 * math.pi * R ** 2 * hh * 1e6, ":", label="hydrostatic (weight)")
-    ax.plot(hh * 1e3, rho_b * 9.81 * math.pi * R ** 2 * lam * (1 - np.exp(-hh / lam)) * 1e6, "-",
+    ax.plot(hh * 1e3, rho_b * G * math.pi * R ** 2 * hh * 1e6, ":", label="hydrostatic (weight)")
+    ax.plot(hh * 1e3, rho_b * G * math.pi * R ** 2 * lam * (1 - np.exp(-hh / lam)) * 1e6, "-",
             label=f"Janssen λ = {lam * 1e3:.2f} mm, K_J = {K:.2f}")
     ax.set_xlabel("column height H (mm)")
     ax.set_ylabel("base load (µN)")
@@ -106,7 +108,7 @@ def apertures(args):
     rho_b = 2500.0 * float(np.nanmean(phi))
     d = 175e-6
     flowing = q > 0.05 * np.nanmax(q)
-    bev = lambda D_, C, k: C * rho_b * math.sqrt(9.81) * np.clip(D_ - k * d, 0, None) ** 2.5  # noqa: E731
+    bev = lambda D_, C, k: C * rho_b * math.sqrt(G) * np.clip(D_ - k * d, 0, None) ** 2.5  # noqa: E731
     (C, k), _ = curve_fit(bev, D[flowing], Fm[flowing], p0=[0.58, 1.5], bounds=([0.01, 0.0], [5.0, 5.0]))
     print(f"Beverloo fit over flowing apertures: C = {C:.3f}, k = {k:.2f} (literature C ≈ 0.58, k ≈ 1.4–1.6)")
     for Di, Fi in zip(D, Fm):

@@ -28,7 +28,7 @@ import math
 import numpy as np
 from scipy import stats
 
-from continuum.relations import (GRAIN_DIAMETER_M, TUBE_LENGTH_M, carman_kozeny_permeability,
+from continuum.relations import (GRAIN_DIAMETER_M, TUBE_LENGTH_M, permeability_m2,
                                  mixture_sound_speed, pressure_diffusivity, regime_number)
 
 from .closure import ClosureResult
@@ -104,7 +104,7 @@ def dem_permeability(fields: Fields, c_mean: float) -> tuple[float, str]:
     scale = 1.0
     if "permeability_scale" in fields.extra:
         scale = float(np.asarray(fields.extra["permeability_scale"]).reshape(()))
-    k = float(carman_kozeny_permeability(c_mean, GRAIN_DIAMETER_M)) * scale
+    k = float(permeability_m2(c_mean, None, scale, GRAIN_DIAMETER_M))
     label = f"Carman–Kozeny at the DEM's c̄ = {c_mean:.4f}"
     if scale != 1.0:
         label += f" × permeability_scale {scale:g}"
