@@ -404,16 +404,16 @@ def analyse_run(run_dir) -> dict:
     if not (run_dir / "fields.npz").exists():
         out["notes"].append("uncoupled run: no fields.npz, no J or fronts")
         return out
-    from validation.closure import extract_closure
-    from validation.fields import load_fields
-    from validation.fronts import detect_fronts
+    from validation.analysis import fronts_and_closure
 
     try:
-        fields = load_fields(run_dir)
-        fronts = detect_fronts(fields)
+        # the one sequence (resampled onto the uniform grid, as the report); any closure
+        # failure is recorded below, never raised
+        found = fronts_and_closure(run_dir, closure_errors=(Exception,))
     except Exception as err:  # noqa: BLE001 — analysis of odd runs must not fail the batch
         out["notes"].append(f"fronts: {type(err).__name__}: {err}")
         return out
+    fronts = found.fronts
     for kind in ("decompaction", "blockage"):
         fit = fronts.primary(kind)
         if fit is not None:
@@ -424,12 +424,12 @@ def analyse_run(run_dir) -> dict:
             out["notes"].append(f"no {kind} front")
     if fronts.mass_balance:
         out["mass_balance_blockage_speed_m_s"] = _finite(fronts.mass_balance[0].median_m_s)
-    try:
-        closure = extract_closure(fields, fronts=fronts)
+    closure, err = found.closure, found.closure_error
+    if closure is not None:
         out["j"] = _finite(closure.j_closure)
         out["j_ci_lo"], out["j_ci_hi"] = (_finite(x) for x in closure.j_ci)
         out["j_r2"] = _finite(closure.r2)
-    except Exception as err:  # noqa: BLE001
+    else:
         out["notes"].append(f"closure: {type(err).__name__}: {err}")
     return out
 

@@ -39,25 +39,22 @@ def _report(args) -> int:
 
 
 def _closure(args) -> int:
-    from .closure import ClosureSettings, extract_closure
-    from .fields import FieldsError, load_fields
-    from .fronts import detect_fronts
-    from continuum.validate import ParameterError
-    from .closure import resample_uniform
+    from .analysis import fronts_and_closure
+    from .closure import ClosureSettings
+    from .fields import FieldsError
     try:
-        fields = resample_uniform(load_fields(args.run_dir))   # same grid as the report
+        # the same sequence (and resampled grid) as the report and the batch
+        found = fronts_and_closure(args.run_dir, ClosureSettings(window_samples=args.window),
+                                   progress=lambda step: print(f"[validation] {step}", file=sys.stderr,
+                                                               flush=True))
     except FieldsError as err:
         return _fields_error(err)
-    print("[validation] detecting fronts", file=sys.stderr, flush=True)
-    fronts = detect_fronts(fields)
-    print("[validation] extracting the J closure", file=sys.stderr, flush=True)
-    out = {"run_dir": str(args.run_dir), "fronts": fronts.as_dict()}
-    try:
-        res = extract_closure(fields, ClosureSettings(window_samples=args.window), fronts=fronts)
-        out["closure"] = res.as_dict()
-    except ParameterError as err:
+    out = {"run_dir": str(args.run_dir), "fronts": found.fronts.as_dict()}
+    if found.closure is not None:
+        out["closure"] = found.closure.as_dict()
+    else:
         out["closure"] = None
-        out["closure_error"] = str(err)
+        out["closure_error"] = str(found.closure_error)
     if args.json:
         print(json.dumps(_jsonable(out)))
         return 0

@@ -28,10 +28,11 @@ from continuum.html import REPORT_CSS as _CSS
 from continuum.html import html_table as _table
 from continuum.html import md_table as _md_table
 
-from .closure import ClosureResult, ClosureSettings, extract_closure, j_stability
+from .analysis import fronts_and_closure
+from .closure import ClosureResult, ClosureSettings, j_stability
 from .continuum_fit import ContinuumComparison, compare_with_continuum
 from .fields import Fields, load_fields
-from .fronts import FrontAnalysis, FrontRule, detect_fronts
+from .fronts import FrontAnalysis, FrontRule
 from . import diagrams
 
 __all__ = ["RunAnalysis", "analyse_run", "write_report", "SECTIONS", "observations_table",
@@ -69,17 +70,10 @@ def analyse_run(fields: Fields, *, run_continuum: bool = True, stability: bool =
                 closure_settings: ClosureSettings = ClosureSettings(),
                 front_rule: FrontRule = FrontRule(), quiet: bool = True) -> RunAnalysis:
     """Fronts, J closure (with stability), continuum comparison of one run's fields."""
-    from continuum.validate import ParameterError
-    from .closure import resample_uniform
-    fields = resample_uniform(fields)       # one uniform time grid for every analysis
-    _progress("detecting fronts", quiet)
-    fronts = detect_fronts(fields, front_rule)
-    closure, err = None, ""
-    _progress("extracting the J closure", quiet)
-    try:
-        closure = extract_closure(fields, closure_settings, fronts=fronts)
-    except ParameterError as exc:
-        err = str(exc)
+    found = fronts_and_closure(fields, closure_settings, front_rule,
+                               progress=lambda step: _progress(step, quiet))
+    fields, fronts, closure = found.fields, found.fronts, found.closure
+    err = "" if found.closure_error is None else str(found.closure_error)
     rows = []
     if stability and closure is not None:
         _progress("J stability under subsampling and rebinning", quiet)
