@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 __all__ = ["atomic_write", "atomic_write_text", "atomic_write_json", "atomic_save_npz",
-           "jsonable", "cache_dir", "CACHE_ENV"]
+           "jsonable", "cache_dir", "CACHE_ENV", "file_lock"]
 
 # granpipe's caches under ~/.cache/granpipe, each movable by its environment variable:
 # settled packings (dem/run.py) and compiled helpers (the callback shim, the AOT kernels).
@@ -101,3 +101,25 @@ def atomic_save_npz(path, compressed: bool = False, **arrays) -> Path:
     atomically; returns the path."""
     save = np.savez_compressed if compressed else np.savez
     return _atomic(path, lambda handle: save(handle, **arrays))
+
+
+def file_lock(path):
+    """Exclusive advisory lock on ``path`` (context manager; a no-op without fcntl): one
+    process at a time builds a cached helper, the others wait and then find it built."""
+    import contextlib
+
+    @contextlib.contextmanager
+    def locked():
+        try:
+            import fcntl
+        except ImportError:          # not POSIX: concurrent builders just both build
+            yield
+            return
+        with open(path, "a+b") as f:
+            fcntl.flock(f.fileno(), fcntl.LOCK_EX)
+            try:
+                yield
+            finally:
+                fcntl.flock(f.fileno(), fcntl.LOCK_UN)
+
+    return locked()

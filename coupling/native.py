@@ -88,9 +88,11 @@ def cache_dir() -> Path:
 
 def native_enabled() -> bool:
     """False when ``GRANPIPE_NATIVE`` is 0/no/off/false: no compiled helpers (JIT kernels, and
-    the air force through LIGGGHTS' implicit fix; coupling/hook.py)."""
-    return os.environ.get("GRANPIPE_NATIVE", "1").strip().lower() not in ("0", "no", "off",
-                                                                          "false")
+    the air force through LIGGGHTS' implicit fix; coupling/hook.py). The switch is dem's
+    (:func:`dem.callback.native_enabled`), which also keeps the callback shim off."""
+    from dem.callback import native_enabled as enabled
+
+    return enabled()
 
 
 def _source_file(module_name: str) -> Path:
@@ -426,27 +428,6 @@ def _trampoline(target, py_fn):
     return namespace[py_fn.__name__]
 
 
-def _file_lock(path: Path):
-    """Exclusive advisory lock on ``path`` (context manager; a no-op without fcntl)."""
-    import contextlib
-
-    @contextlib.contextmanager
-    def locked():
-        try:
-            import fcntl
-        except ImportError:          # not POSIX: concurrent builders just both build
-            yield
-            return
-        with open(path, "a+b") as f:
-            fcntl.flock(f.fileno(), fcntl.LOCK_EX)
-            try:
-                yield
-            finally:
-                fcntl.flock(f.fileno(), fcntl.LOCK_UN)
-
-    return locked()
-
-
 def build(path: Path | None = None, force: bool = False) -> Path:
     """Compile the extension into ``path`` (default :func:`extension_path`) in THIS process
     (imports numba; :func:`ensure_built` runs it in a separate process). Atomic and safe when
@@ -458,7 +439,7 @@ def build(path: Path | None = None, force: bool = False) -> Path:
 
     path = Path(path) if path is not None else extension_path()
     path.parent.mkdir(parents=True, exist_ok=True)
-    with _file_lock(path.parent / (path.name.split(".", 1)[0] + ".lock")):
+    with files.file_lock(path.parent / (path.name.split(".", 1)[0] + ".lock")):
         if path.exists() and not force:
             return path                          # another process built it meanwhile
         t0 = time.perf_counter()

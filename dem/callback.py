@@ -53,12 +53,14 @@ import hashlib
 import os
 import shutil
 import subprocess
+import sys
 import tempfile
 from pathlib import Path
 
-from continuum.files import cache_dir
+from continuum.files import atomic_write_text, cache_dir, file_lock
 
 __all__ = ["PYTHON_STEP_TYPE", "SHIM_ERRORS", "load_shim", "shim_error", "native_cache_dir",
+           "native_enabled", "NATIVE_ENV",
            "SHIM_SOURCE"]
 
 #: The Python side of a gate: ``f(step)`` with the int64 step number (LAMMPS_SMALLBIG bigint).
@@ -216,6 +218,15 @@ _LIGGGHTS_INCLUDE = os.environ.get("GRANPIPE_LIGGGHTS_INCLUDE", "/usr/include/li
 _state: dict = {}
 
 
+NATIVE_ENV = "GRANPIPE_NATIVE"     # "0"/"no"/"off"/"false": no compiled helpers at all
+
+
+def native_enabled() -> bool:
+    """False when ``$GRANPIPE_NATIVE`` is 0/no/off/false: no callback shim (so hooks run
+    between ``run N`` chunks) and no other compiled helper (the packages above read it too)."""
+    return os.environ.get(NATIVE_ENV, "1").strip().lower() not in ("0", "no", "off", "false")
+
+
 def native_cache_dir() -> Path:
     """Where compiled helpers live: ``$GRANPIPE_NATIVE_CACHE``, else ``~/.cache/granpipe/native``."""
     return cache_dir("native")
@@ -266,10 +277,40 @@ def _build(target: Path, library_path: str) -> None:
         os.replace(out, target)       # atomic: a concurrent builder ends with the same file
 
 
+def _failure_marker(target: Path) -> Path:
+    return target.with_suffix(".failed")
+
+
+def _build_once(target: Path, library_path: str) -> None:
+    """Build the shim unless an earlier build of the same key failed; one builder at a time
+    (file lock), a failure recorded beside the target and reported once on stderr."""
+    marker = _failure_marker(target)
+    if marker.exists():
+        raise RuntimeError(f"an earlier build failed, see {marker} (delete it to retry)")
+    target.parent.mkdir(parents=True, exist_ok=True)
+    with file_lock(target.with_suffix(".lock")):
+        if target.exists():                      # built by another process meanwhile
+            return
+        if marker.exists():
+            raise RuntimeError(f"an earlier build failed, see {marker} (delete it to retry)")
+        try:
+            _build(target, library_path)
+        except Exception as err:
+            atomic_write_text(marker, f"build of {target.name} failed:\n{err}\n")
+            print(f"granpipe: WARNING cannot build the LIGGGHTS callback shim ({err}); hooks run "
+                  "between `run N` chunks and the air force goes through LIGGGHTS' own fix "
+                  f"(same physics, slower). Details in {marker}; delete it to retry, or set "
+                  f"{NATIVE_ENV}=0 to silence this.", file=sys.stderr, flush=True)
+            raise
+
+
 def load_shim(lib=None):
     """The shim (a ctypes CDLL with its functions' signatures set) for the loaded LIGGGHTS
     ``lib`` (a ctypes CDLL; None: the library :data:`dem.library.LIBRARY_NAME` this process has
     loaded), building it on first use; None if it cannot be built (see :func:`shim_error`)."""
+    if not native_enabled():
+        _state["error"] = f"compiled helpers disabled ({NATIVE_ENV}=0)"
+        return None                  # not remembered: the switch is read on every call
     if "shim" in _state:
         return _state["shim"]
     library_path = _library_path(lib)
@@ -284,7 +325,7 @@ def load_shim(lib=None):
                            f"{st.st_mtime_ns}".encode()).hexdigest()[:16]
         target = native_cache_dir() / f"liggghts_callback_{key}.so"
         if not target.exists():
-            _build(target, library_path)
+            _build_once(target, library_path)
         shim = ctypes.CDLL(str(target), mode=ctypes.RTLD_GLOBAL)
         vp, cp, out = ctypes.c_void_p, ctypes.c_char_p, ctypes.POINTER(ctypes.c_void_p)
         for name, argtypes, restype in (
