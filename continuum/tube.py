@@ -528,6 +528,7 @@ def outlet_g_ratio(p_bottom, c_bottom, p_out, rho, g, ell_o, phi):
     return 1.0 + phi * (p_bottom - p_out) / (rho * c_bottom * g * ell_o)
 
 
+# Long by design: a numba kernel; one time step's stages share a dozen local arrays (STYLE: kernels pure).
 @njit(cache=True, fastmath=True)
 def advance_tube(c, m, p, v, t, t_end,
                  dz, J, c_max, g, rho, gamma, p0, rho_a0, eta, k_const, k_scale, d,

@@ -63,6 +63,7 @@ def _spectral_period(time_s: np.ndarray, signal: np.ndarray) -> float:
     return float(1.0 / f) if f > 0 else float("nan")
 
 
+# Long by design: one flat JSON-ready dict, built section by section (first front, outlet, cycle, fronts, pressure).
 def analyse_tube(result: TubeResult, transient_s: float | None = None,
                  flow_velocity_m_s: float = 1e-3, probe_heights_m=PROBE_HEIGHTS_M,
                  c_probe_height_m: float = C_PROBE_HEIGHT_M) -> dict:

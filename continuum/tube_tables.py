@@ -211,6 +211,7 @@ def _wave_verdict(waves: list, wide) -> str:
     return ("partly: " if grows and periods else "no: ") + "; ".join(parts)
 
 
+# Long by design: one table row per SPEC §2 observation, each a few lines of its own arithmetic.
 def observations_table(rows: list) -> str:
     """The Markdown table beside SPEC §2's observations, computed from the case rows."""
     by = {r["case"]: r for r in rows}
@@ -384,6 +385,7 @@ def observations_table(rows: list) -> str:
     return "\n".join(lines)
 
 
+# Long by design: one table row per cycle observation, each a few lines of its own arithmetic.
 def cycle_table(rows: list) -> str:
     """The Markdown table of the self-sustained whole-tube cycle (the "cycle" rows) beside
     SPEC §2's observations; empty string if the run set has no cycle rows.

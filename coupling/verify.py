@@ -406,6 +406,7 @@ def _with_protocol(section, static_s, flow_s):
     return out
 
 
+# Long by design: the five checks in order, each a run + its expected value; they share the runs.
 def run_verify(quick=True, out_dir=None, cache_dir=None):
     """Run the five checks; returns a list of :class:`CheckResult` (see module docstring)."""
     from dem.config import config_from_mapping

@@ -225,6 +225,7 @@ def write_meshes(layout: SectionLayout, directory, n_segments: int = 48) -> None
     write_stl(directory / PLUG_FILE, pts, tri)
 
 
+# Long by design: the deck in LIGGGHTS' own order (STYLE: decks are data); splitting would scatter it.
 def build_deck(cfg: SectionConfig, mesh_dir: str = ".") -> Deck:
     """Build the deck of ``cfg``. ``mesh_dir``: directory the STL paths are relative to."""
     m, g, p, o = cfg.material, cfg.geometry, cfg.protocol, cfg.output

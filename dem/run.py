@@ -372,6 +372,7 @@ def settled_measurements(engine, cfg: SectionConfig, deck: Deck) -> dict:
             "mean_diameter_m": d_mean}
 
 
+# Long by design: the protocol's stages in order around one engine, hook set and sampler set.
 def run_section_inprocess(cfg: SectionConfig, run_dir, *, cache_dir=None, use_cache: bool = True,
                           hooks=(), progress=None, comm=None, extra_commands=(),
                           checkpoint_every_s: float | None = None, resume: bool = False) -> dict:

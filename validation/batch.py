@@ -655,6 +655,7 @@ def _open_client(scheduler: str | None, workers: int | None, core_slots: bool = 
     return Client(cluster), cluster
 
 
+# Long by design: one scheduler loop (submit, collect, display, retry) over the shared futures.
 def run_batch(sweep: Sweep, out_dir, *, scheduler: str | None = None, workers: int | None = None,
               retry_failed: bool = False, stream=None, client=None) -> BatchOutcome:
     """Run (or resume) every run of ``sweep`` into ``out_dir`` on Dask; write the results table.

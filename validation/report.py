@@ -291,6 +291,7 @@ def _loop_slopes(fields: Fields, rows):
 
 
 # ------------------------------------------------------------------------------ writers
+# Long by design: the report's sections in reading order, each a few lines of HTML and Markdown.
 def write_report(source, out: str | os.PathLike | None = None, *, analysis: RunAnalysis | None =
                  None, run_continuum: bool = True, stability: bool = True, quiet: bool = True,
                  title: str | None = None) -> tuple[Path, Path]:
