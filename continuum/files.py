@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 __all__ = ["atomic_write", "atomic_write_text", "atomic_write_json", "atomic_save_npz",
-           "jsonable", "cache_dir", "CACHE_ENV", "file_lock"]
+           "atomic_target", "jsonable", "cache_dir", "CACHE_ENV", "file_lock"]
 
 # granpipe's caches under ~/.cache/granpipe, each movable by its environment variable:
 # settled packings (dem/run.py) and compiled helpers (the callback shim, the AOT kernels).
@@ -101,6 +101,30 @@ def atomic_save_npz(path, compressed: bool = False, **arrays) -> Path:
     atomically; returns the path."""
     save = np.savez_compressed if compressed else np.savez
     return _atomic(path, lambda handle: save(handle, **arrays))
+
+
+def atomic_target(path, suffix: str = ""):
+    """Context manager for writers that take a file *name* (matplotlib, meshio, pandas):
+    yields a temporary path beside ``path`` (ending in ``suffix``, for writers that go by the
+    extension), renamed onto ``path`` when the block ends, removed if it raises."""
+    import contextlib
+
+    @contextlib.contextmanager
+    def target():
+        final = Path(path)
+        final.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=final.parent, prefix=f".{final.name}.", suffix=f".tmp{suffix}")
+        os.close(fd)
+        try:
+            yield Path(tmp)
+            os.chmod(tmp, 0o666 & ~_umask())
+            os.replace(tmp, final)
+        except BaseException:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+            raise
+
+    return target()
 
 
 def file_lock(path):

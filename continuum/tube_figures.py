@@ -7,8 +7,6 @@ Nothing here computes physics beyond selecting and averaging recorded arrays.
 """
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 
 import matplotlib
@@ -16,6 +14,8 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+
+from continuum.files import atomic_target  # noqa: E402
 
 
 __all__ = ["plot_spatiotemporal", "plot_probe_traces", "plot_front_and_heights",
@@ -25,12 +25,9 @@ __all__ = ["plot_spatiotemporal", "plot_probe_traces", "plot_front_and_heights",
 
 def _save(fig, path) -> Path:
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".png.tmp")
-    os.close(fd)
-    fig.savefig(tmp, dpi=110, format="png")
+    with atomic_target(path, ".png") as tmp:
+        fig.savefig(tmp, dpi=110, format="png")
     plt.close(fig)
-    os.replace(tmp, path)
     return path
 
 

@@ -469,9 +469,8 @@ def build(path: Path | None = None, force: bool = False) -> Path:
             info = {"extension": path.name, "build_key": path.name.split(".", 1)[0][len(_PREFIX):],
                     "exported": exported, "llvm_cpu": llvm.get_host_cpu_name(),
                     "build_s": time.perf_counter() - t0, **_versions()}
-            tmp_info = work / "info.json"
-            tmp_info.write_text(json.dumps(info, indent=1) + "\n")
-            os.replace(tmp_info, path.parent / (path.name.split(".", 1)[0] + ".json"))
+            files.atomic_write_text(path.parent / (path.name.split(".", 1)[0] + ".json"),
+                                    json.dumps(info, indent=1) + "\n")
             _failure_marker(path).unlink(missing_ok=True)
         finally:
             tempfile.tempdir = old_tempdir

@@ -7,19 +7,19 @@
 """
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
+
+from continuum.files import atomic_target
 
 __all__ = ["plot_front_arrivals", "plot_isentropic"]
 
 
 def _save(fig, path):
     path = Path(path)
-    tmp = path.with_name(f".{path.stem}.tmp{os.getpid()}.png")
-    fig.savefig(tmp, dpi=120)
-    os.replace(tmp, path)
+    with atomic_target(path, ".png") as tmp:
+        fig.savefig(tmp, dpi=120)
     return path
 
 

@@ -222,8 +222,9 @@ NATIVE_ENV = "GRANPIPE_NATIVE"     # "0"/"no"/"off"/"false": no compiled helpers
 
 
 def native_enabled() -> bool:
-    """False when ``$GRANPIPE_NATIVE`` is 0/no/off/false: no callback shim (so hooks run
-    between ``run N`` chunks) and no other compiled helper (the packages above read it too)."""
+    """False when ``$GRANPIPE_NATIVE`` is 0/no/off/false: the packages above use no compiled
+    helper of their own (coupling: JIT kernels, LIGGGHTS' implicit force fix). The callback
+    shim's in-run gate is governed by ``GRANPIPE_IN_RUN`` (dem/run.py), not by this switch."""
     return os.environ.get(NATIVE_ENV, "1").strip().lower() not in ("0", "no", "off", "false")
 
 
@@ -308,9 +309,6 @@ def load_shim(lib=None):
     """The shim (a ctypes CDLL with its functions' signatures set) for the loaded LIGGGHTS
     ``lib`` (a ctypes CDLL; None: the library :data:`dem.library.LIBRARY_NAME` this process has
     loaded), building it on first use; None if it cannot be built (see :func:`shim_error`)."""
-    if not native_enabled():
-        _state["error"] = f"compiled helpers disabled ({NATIVE_ENV}=0)"
-        return None                  # not remembered: the switch is read on every call
     if "shim" in _state:
         return _state["shim"]
     library_path = _library_path(lib)

@@ -44,6 +44,7 @@ import time
 from pathlib import Path
 
 from dem.config import SectionConfig
+from continuum.files import atomic_write
 from dem.output import atomic_write_json
 
 __all__ = ["CHECKPOINT_DIR", "COMMIT_FILE", "DEFAULT_INTERVAL_S", "Checkpointer", "has_checkpoint",
@@ -116,12 +117,7 @@ class Checkpointer:
         state_name = f"state.{step}.r{self.rank}.pkl"
         blob = pickle.dumps({"hooks": ctx["hooks"], "sampler": ctx["sampler"], "snaps": ctx["snaps"]},
                             protocol=pickle.HIGHEST_PROTOCOL)
-        tmp_state = self.dir / f".{state_name}.tmp"
-        with open(tmp_state, "wb") as fh:
-            fh.write(blob)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp_state, self.dir / state_name)
+        atomic_write(self.dir / state_name, blob)
         self._barrier()
         if self.rank == 0:
             stage = ctx["stage"]

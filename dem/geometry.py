@@ -31,6 +31,8 @@ from pathlib import Path
 
 import numpy as np
 
+from continuum.files import atomic_target
+
 __all__ = ["SectionLayout", "cone_frustum_mesh", "disc_mesh", "write_stl", "cone_height_m",
            "cone_volume_m3"]
 
@@ -98,11 +100,10 @@ def write_stl(path, points, triangles) -> Path:
     import meshio
 
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    meshio.write(os.fspath(tmp), meshio.Mesh(np.asarray(points, float), [("triangle", np.asarray(triangles))]),
-                 file_format="stl", binary=False)
-    os.replace(tmp, path)
+    with atomic_target(path, ".stl") as tmp:
+        meshio.write(os.fspath(tmp), meshio.Mesh(np.asarray(points, float),
+                                                 [("triangle", np.asarray(triangles))]),
+                     file_format="stl", binary=False)
     return path
 
 

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from continuum.files import atomic_write_json, atomic_write_text
+from continuum.files import atomic_target, atomic_write_json, atomic_write_text
 
 __all__ = ["atomic_write_text", "atomic_write_json", "write_vtu_snapshot", "write_pvd", "progress_printer",
            "write_flow_csv", "superficial_velocity_m_s"]
@@ -40,9 +40,8 @@ def write_vtu_snapshot(path, positions_m, velocities_m_s, radii_m, ids, types) -
                                    "type": np.asarray(types)[order].astype(np.int32),
                                    "radius_m": np.asarray(radii_m)[order].astype(float),
                                    "velocity_m_s": np.asarray(velocities_m_s)[order].astype(float)})
-    tmp = path.with_name(f".tmp{os.getpid()}.{path.name}")
-    meshio.write(os.fspath(tmp), mesh, file_format="vtu")
-    os.replace(tmp, path)
+    with atomic_target(path, ".vtu") as tmp:
+        meshio.write(os.fspath(tmp), mesh, file_format="vtu")
     return path
 
 

@@ -473,7 +473,8 @@ def run_section_inprocess(cfg: SectionConfig, run_dir, *, cache_dir=None, use_ca
                 summary.update(_settle(engine, deck, hooks, clock, run_dir, started))
                 if use_cache:
                     cache_dir_.mkdir(parents=True, exist_ok=True)
-                    # one name on every rank (LIGGGHTS writes the file collectively)
+                    # one name on every rank (LIGGGHTS writes the file collectively, so
+                    # continuum.files' per-process temp names cannot be used here)
                     pid = os.getpid() if comm is None else comm.bcast(os.getpid(), root=0)
                     tmp = cache_dir_ / f".{key}.restart.tmp{pid}"
                     engine.command(f"write_restart {tmp}")
@@ -488,9 +489,8 @@ def run_section_inprocess(cfg: SectionConfig, run_dir, *, cache_dir=None, use_ca
             summary["settled"] = settled_measurements(engine, cfg, deck)
             ids, (x, r) = _gather(engine, [engine.positions(), engine.radii()])
             if rank0:
-                tmp = run_dir / f".settled.tmp{os.getpid()}.npz"
-                np.savez(tmp, ids=ids, positions_m=x, radii_m=r, time_s=engine.time_s)
-                os.replace(tmp, run_dir / "settled.npz")
+                files.atomic_save_npz(run_dir / "settled.npz", ids=ids, positions_m=x, radii_m=r,
+                                      time_s=engine.time_s)
             engine.commands(deck.tighten)
             engine.commands(deck.flow_thermo)
             if comm is not None:

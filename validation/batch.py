@@ -88,6 +88,7 @@ import uuid
 from pathlib import Path
 from typing import Any, Mapping
 
+from continuum.files import atomic_target
 from continuum.validate import ParameterError, load_toml
 
 __all__ = ["RunSpec", "Sweep", "load_sweep", "sweep_from_mapping", "execute_run", "run_batch",
@@ -323,7 +324,7 @@ def _now() -> str:
 
 
 def _write_json(path, data) -> None:
-    from dem.output import atomic_write_json
+    from continuum.files import atomic_write_json
     atomic_write_json(path, data)
 
 
@@ -858,12 +859,11 @@ def write_results(table, out_dir):
     except ImportError:
         return csv_path, None
     pq_path = out_dir / RESULTS_PARQUET
-    tmp = out_dir / f".{RESULTS_PARQUET}.tmp{os.getpid()}"
     frame = table.copy()
     for col in frame.columns:        # mixed object columns (e.g. lists as JSON) → strings
         if frame[col].dtype == object:
             frame[col] = frame[col].map(lambda v: v if v is None or isinstance(v, str) else json.dumps(v)
                                         if isinstance(v, (list, dict)) else str(v))
-    frame.to_parquet(tmp, index=False)
-    os.replace(tmp, pq_path)
+    with atomic_target(pq_path, ".parquet") as tmp:
+        frame.to_parquet(tmp, index=False)
     return csv_path, pq_path
