@@ -7,6 +7,7 @@ from __future__ import annotations
 import numpy as np
 
 from continuum import relations as rel
+from continuum.fronts import first_above
 from continuum.tube import TubeResult
 
 __all__ = ["analyse_tube", "PROBE_HEIGHTS_M", "C_PROBE_HEIGHT_M"]
@@ -103,8 +104,8 @@ def analyse_tube(result: TubeResult, transient_s: float | None = None,
     out: dict = {"transient_s": float(transient_s), "flow_velocity_m_s": flow_velocity_m_s}
 
     # first decompaction front (from the opening of the outlet)
-    any_flow = flowing.any(axis=1)
-    ztop = np.where(any_flow, np.where(flowing, z[None, :], np.inf).min(axis=1), np.nan)
+    first = first_above(v, flow_velocity_m_s, axis=1)         # z ascending: the highest cell
+    ztop = np.where(first >= 0, z[np.maximum(first, 0)], np.nan)
     ok = np.isfinite(ztop) & (ztop > 0.1 * L) & (ztop < 0.9 * L)
     # only the first upward sweep: until the front first reaches 0.1 L
     reached = np.nonzero(np.isfinite(ztop) & (ztop <= 0.1 * L))[0]

@@ -38,6 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
+from continuum.fronts import first_above
 from continuum.relations import (GAMMA_AIR, P0_PA, carman_kozeny_permeability,
                                  isentropic_slope_consistent, isentropic_slope_paper,
                                  mixture_sound_speed, pressure_diffusivity)
@@ -322,12 +323,8 @@ def front_speed_from_displacements(times_s, disp_m, depth_m, open_time_s, fit_ra
     after = d[i_open:] - base
 
     def arrivals(level):
-        out = np.full(depth.size, np.nan)
-        for j in range(depth.size):
-            hit = np.flatnonzero(after[:, j] > level)
-            if hit.size:
-                out[j] = t[i_open + hit[0]]
-        return out
+        first = first_above(after, level, axis=0)
+        return np.where(first >= 0, t[i_open + np.maximum(first, 0)], np.nan)
 
     def fit(arrival):
         sel = in_range & np.isfinite(arrival)
