@@ -1,4 +1,4 @@
-"""``granpipe continuum tube``: the full-tube model (continuum/tube.py, issue 7).
+"""``granpipe continuum tube``: the full-tube model (continuum/tube.py).
 
 One run: ``granpipe continuum tube --duration 3 --out DIR`` writes ``tube.npz`` (frames),
 ``analysis.json`` (the experiment-like measurements) and the figures of
@@ -30,7 +30,7 @@ def register(group) -> None:
         "tube", help="lab-frame 1D model of the whole tube (hopper → constriction)",
         description="Full-tube continuum model: conservative grain volume and air mass, "
                     "Darcy permeation (implicit), J closure with an explicit jamming rule, "
-                    "Beverloo-type outlet, hopper on top (SPEC §4, issue 7). Writes frames, "
+                    "Beverloo-type outlet, hopper on top (SPEC §4). Writes frames, "
                     "an analysis in the experiment's terms and figures.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--duration", type=float, default=3.0, help="simulated time, s")
@@ -254,7 +254,7 @@ def _compare(args, base_params) -> int:
             for name, pngs in figures.items():
                 sections.append((f"Case {name}", "", None, _report_figures(name, pngs)))
             write_comparison_html(os.path.join(args.out, "report.html"),
-                                  "Full-tube model against the experiment (issue 7)", intro,
+                                  "Full-tube model against the experiment", intro,
                                   sections)
     if args.json:
         print(json.dumps(_jsonable(out)))
@@ -264,7 +264,7 @@ def _compare(args, base_params) -> int:
 
 
 # The scan of --scan: every combination (J, K scale, aperture δ in m, ℓ_m in m).
-# outlet_restart_g_ratio is the arch hysteresis (candidate mechanism (a) of issue 7): 0 (none)
+# outlet_restart_g_ratio is the arch hysteresis (candidate mechanism (a) of the comparison): 0 (none)
 # and 1.1, just below the value above which a blocked outlet never restarts at the base case.
 SCAN_GRID = {"mobility_prefactor": (30.0, 60.0, 100.0, 450.0, 1000.0),
              "permeability_scale": (0.1, 1.0, 10.0),

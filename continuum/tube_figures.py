@@ -1,4 +1,4 @@
-"""Figures of a full-tube run (continuum/tube.py, issue 7), in the experiment's terms (SPEC §2).
+"""Figures of a full-tube run (continuum/tube.py), in the experiment's terms (SPEC §2).
 
 Every function takes a :class:`continuum.tube.TubeResult` (and the analysis dict of
 :func:`continuum.tube_analysis.analyse_tube` where needed), draws with matplotlib's Agg backend and
@@ -238,7 +238,7 @@ def plot_sweep(rows, path) -> Path:
 
 
 def plot_mechanisms(rows, path) -> Path:
-    """The candidate mechanisms of a whole-tube cycle over the comparison rows (issue 7):
+    """The candidate mechanisms of a whole-tube cycle over the comparison rows:
     (a) longest single outlet stop against the arch restart threshold r (log scale; blocked
     at the end of the run marked), (b)/(c) period from the δp spectrum and pressure drop at
     950 and 200 mm for the ℓ_m, wave-train and cycle cases against the experiment."""

@@ -45,7 +45,7 @@ COMPARISON_CASES = (
     ("beverloo_lm_20mm", "outlet_law", {"outlet_law": "beverloo", "mobility_length_m": 20e-3}),
     ("dz_4mm", "grid", {"cell_size_m": 4e-3}),
     ("dz_1mm", "grid", {"cell_size_m": 1e-3}),
-    # the self-excited wave train (measured in the scan of issue 7): a wide aperture, so the
+    # the self-excited wave train: a wide aperture, so the
     # outlet does not cap the flux, and K scaled ×0.1 (NAMED: not Carman–Kozeny's value),
     # so the air cannot drain across a flowing band. Real K at the same aperture for contrast.
     ("aperture_3.0mm", "aperture_wide", {"outlet_aperture_m": 3.0e-3}),
@@ -61,7 +61,7 @@ COMPARISON_CASES = (
      {"permeability_scale": 0.1, "outlet_aperture_m": 3.0e-3, "cell_size_m": 4e-3}),
     ("waves_K_x0.1_aperture_3mm_dz_1mm", "wave_train_grid",
      {"permeability_scale": 0.1, "outlet_aperture_m": 3.0e-3, "cell_size_m": 1e-3}),
-    # the whole-tube cycle (found in the J × K × δ × ℓ_m scans of issue 7): a lower J than the
+    # the whole-tube cycle (found in the J × K × δ × ℓ_m scans, `--scan`): a lower J than the
     # paper's 450 (J is SPEC's adjustable parameter, to come from DEM), K ×0.1 (NAMED
     # scaling), ℓ_m = 20 mm (NAMED), a wide aperture. One band per period, tube static between.
     ("cycle_J60_K_x0.1_lm20_3mm", "cycle",
@@ -330,7 +330,7 @@ def observations_table(rows: list) -> str:
         f"{_fmt(base['isentropic_slope_paper_pa'])} Pa (base)",
         "first wave: " + ("yes" if 0.3 < base["dp_dc_slope_first_wave_pa"] / base["isentropic_slope_consistent_pa"] < 3 else "no")
         + "; developed flow: " + ("yes" if 0.3 < base["dp_dc_slope_pa"] / base["isentropic_slope_consistent_pa"] < 3 else "no"))
-    # the three candidate mechanisms of a whole-tube cycle (issue 7), each with its evidence
+    # the three candidate mechanisms of a whole-tube cycle, each with its evidence
     hyst = sorted([r for r in rows if r["sweep"] == "hysteresis"], key=lambda r: r["outlet_restart_g_ratio"])
     if hyst:
         restarting = [r for r in hyst if not r["outlet_blocked_at_end"]]
