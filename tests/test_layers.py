@@ -16,14 +16,15 @@ import tomllib
 from pathlib import Path
 
 import grimp
-import networkx as nx
+import importlinter.cli
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("continuum", "dem", "coupling", "validation")
 
 
 def _lint_imports(root: Path) -> subprocess.CompletedProcess:
-    code = "import sys; from importlinter.cli import lint_imports; sys.exit(lint_imports(no_cache=True))"
+    # in a child, so that it reads the packages under ``root`` (a copy, in one test)
+    code = f"import sys, {importlinter.cli.__name__} as cli; sys.exit(cli.lint_imports(no_cache=True))"
     env = dict(os.environ, PYTHONPATH=str(root))
     return subprocess.run([sys.executable, "-c", code], cwd=root, env=env, capture_output=True,
                           text=True, timeout=300)
@@ -57,18 +58,45 @@ def test_every_validation_module_is_analysis_or_application():
     assert modules == classified, sorted(modules ^ classified)
 
 
-def test_no_cycle_between_files_or_folders():
+def import_cycles(edges) -> list:
+    """The groups of nodes that import each other, directly or through others (each group
+    a sorted list; none in a graph without cycles). ``edges``: {node: set of imported nodes}."""
+    def reachable(start):
+        seen, todo = set(), [start]
+        while todo:
+            for nxt in edges.get(todo.pop(), ()):
+                if nxt not in seen:
+                    seen.add(nxt)
+                    todo.append(nxt)
+        return seen
+
+    reach = {node: reachable(node) for node in edges}
+    groups = {frozenset({n} | {m for m in reach[n] if n in reach.get(m, ())}) for n in edges if n in reach[n]}
+    return sorted(sorted(g) for g in groups)
+
+
+def package_graphs():
+    """{module: imported modules} and {folder: imported folders} of granpipe (grimp)."""
     graph = grimp.build_graph(*PACKAGES)
-    files, folders = nx.DiGraph(), nx.DiGraph()
+    files, folders = {}, {}
     for module in graph.modules:
         for imported in graph.find_modules_directly_imported_by(module):
-            files.add_edge(module, imported)
+            files.setdefault(module, set()).add(imported)
             a, b = module.rpartition(".")[0] or module, imported.rpartition(".")[0] or imported
             if a != b:
-                folders.add_edge(a, b)
-    for g in (files, folders):
-        cycles = [sorted(c) for c in nx.strongly_connected_components(g) if len(c) > 1]
-        assert cycles == []
+                folders.setdefault(a, set()).add(b)
+    return files, folders
+
+
+def test_cycle_finder_finds_a_cycle():
+    assert import_cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
+    assert import_cycles({"a": {"b"}, "b": set()}) == []
+
+
+def test_no_cycle_between_files_or_folders():
+    files, folders = package_graphs()
+    assert import_cycles(files) == []
+    assert import_cycles(folders) == []
 
 
 def test_dem_names_no_higher_layer_even_in_a_string():
