@@ -169,10 +169,10 @@ class FrontTracker:
                 "beads_per_group": self.count.tolist()}
 
 
-def _verify_child(cfg_mapping, run_dir, air_mapping, options, cache_dir=None, progress=None):
-    """Worker side of one verify run: builds the hooks, runs dem's protocol, returns summary."""
+def verify_setup(cfg_mapping, air_mapping, options):
+    """``setup`` of one verify run (:func:`dem.hooks.build_section`): the section config and
+    verify's own hooks (the tracing air coupling, the front tracker), built in the worker."""
     from dem.config import config_from_mapping
-    from dem.run import run_section_inprocess
 
     cfg = config_from_mapping(cfg_mapping)
     hooks = []
@@ -185,11 +185,12 @@ def _verify_child(cfg_mapping, run_dir, air_mapping, options, cache_dir=None, pr
         hooks.append(TracingAirCoupling(params, cfg, initial, record=True))
     if options.get("track_front"):
         hooks.append(FrontTracker(cfg, options.get("track_interval_steps", 4)))
-    return run_section_inprocess(cfg, run_dir, cache_dir=cache_dir, hooks=hooks, progress=progress)
+    return cfg, hooks
 
 
 def _run(cfg_mapping, run_dir, air_mapping, options, progress_label, cache_dir=None):
-    from dem.worker import call_in_worker
+    from dem.config import config_from_mapping
+    from dem.launcher import Launch, launch_section
 
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -198,9 +199,10 @@ def _run(cfg_mapping, run_dir, air_mapping, options, progress_label, cache_dir=N
 
     print(f"granpipe verify: {progress_label} …", file=sys.stderr, flush=True)
     # the stage progress bar too: settling a verify bed from scratch takes many minutes
-    out = call_in_worker(_verify_child, cfg_mapping, str(run_dir), air_mapping, options,
-                         cache_dir=cache_dir, progress=progress_printer(),
-                         log_files=(run_dir / "log.liggghts", run_dir / "screen.txt"))
+    out = launch_section(config_from_mapping(cfg_mapping), run_dir, Launch(),
+                         setup=f"{__name__}:verify_setup",
+                         setup_kwargs={"air_mapping": air_mapping, "options": options},
+                         cache_dir=cache_dir, progress=progress_printer())
     print(f"\ngranpipe verify: {progress_label} done in {time.perf_counter() - t0:.1f} s",
           file=sys.stderr, flush=True)
     return out
