@@ -1,9 +1,9 @@
-"""``granpipe continuum tube``: the full-tube model (continuum/tube.py, issue 7).
+"""``granpipe continuum tube``: the full-tube model (continuum/tube.py).
 
 One run: ``granpipe continuum tube --duration 3 --out DIR`` writes ``tube.npz`` (frames),
 ``analysis.json`` (the experiment-like measurements) and the figures of
-validation/tube_figures.py. ``--compare`` runs the fixed set of cases of
-``continuum.tube.COMPARISON_CASES`` (the other options set the base case; each case changes
+continuum/tube_figures.py. ``--compare`` runs the fixed set of cases of
+``continuum.tube_tables.COMPARISON_CASES`` (the other options set the base case; each case changes
 its own fields) and writes ``comparison.md`` (the table beside SPEC §2),
 ``comparison_cases.csv``, the figures and ``report.html`` (self-contained, figures embedded);
 the markdown holds two tables beside SPEC §2: the paper's parameters (with the candidate
@@ -30,7 +30,7 @@ def register(group) -> None:
         "tube", help="lab-frame 1D model of the whole tube (hopper → constriction)",
         description="Full-tube continuum model: conservative grain volume and air mass, "
                     "Darcy permeation (implicit), J closure with an explicit jamming rule, "
-                    "Beverloo-type outlet, hopper on top (SPEC §4, issue 7). Writes frames, "
+                    "Beverloo-type outlet, hopper on top (SPEC §4). Writes frames, "
                     "an analysis in the experiment's terms and figures.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--duration", type=float, default=3.0, help="simulated time, s")
@@ -148,7 +148,8 @@ def _handle(args) -> int:
         return _compare(args, params)
     if args.scan:
         return _scan(args, params)
-    from continuum.tube import analyse_tube, run_tube
+    from continuum.tube import run_tube
+    from continuum.tube_analysis import analyse_tube
     result = run_tube(params, args.duration, args.frame_interval,
                       progress=_Progress("tube"))
     analysis = analyse_tube(result, transient_s=args.transient)
@@ -159,7 +160,7 @@ def _handle(args) -> int:
         _write_text(os.path.join(args.out, "analysis.json"),
                     json.dumps(_jsonable(summary), indent=1))
         if not args.no_figures:
-            from validation.tube_figures import write_all_figures
+            from continuum.tube_figures import write_all_figures
             figures = [str(p) for p in write_all_figures(result, analysis, args.out)]
     summary["figures"] = figures
     if args.json:
@@ -189,8 +190,10 @@ def _report_figures(name, pngs):
 
 
 def _compare(args, base_params) -> int:
-    from continuum.tube import (COMPARISON_CASES, analyse_tube, cases_table, comparison_row,
-                                cycle_table, observations_table, run_tube)
+    from continuum.tube import run_tube
+    from continuum.tube_analysis import analyse_tube
+    from continuum.tube_tables import (COMPARISON_CASES, cases_table, comparison_row, cycle_table,
+                                       observations_table)
     rows = []
     figures = {}
     for k, (name, sweep, changes) in enumerate(COMPARISON_CASES):
@@ -207,7 +210,7 @@ def _compare(args, base_params) -> int:
         analysis = analyse_tube(result, transient_s=transient)
         rows.append(comparison_row(name, sweep, result, analysis))
         if args.out and not args.no_figures and name in FIGURE_CASES:
-            from validation.tube_figures import write_all_figures
+            from continuum.tube_figures import write_all_figures
             figures[name] = write_all_figures(result, analysis, args.out, prefix=f"tube_{name}")
     intro = (f"Runs of {args.duration:g} s simulated, frames every {args.frame_interval * 1e3:g} ms; "
              + ("cycle statistics after the first third (≤ 1 s). " if args.transient is None
@@ -236,7 +239,7 @@ def _compare(args, base_params) -> int:
         _write_text(os.path.join(args.out, "comparison.md"), md)
         _write_rows_csv(os.path.join(args.out, "comparison_cases.csv"), rows)
         if not args.no_figures:
-            from validation.tube_figures import plot_mechanisms, plot_sweep, write_comparison_html
+            from continuum.tube_figures import plot_mechanisms, plot_sweep, write_comparison_html
             sweep_png = plot_sweep(rows, os.path.join(args.out, "tube_sweep.png"))
             mech_png = plot_mechanisms(rows, os.path.join(args.out, "tube_mechanisms.png"))
             sections = [("Against SPEC §2", "", observations_table(rows), [sweep_png, mech_png]),
@@ -251,7 +254,7 @@ def _compare(args, base_params) -> int:
             for name, pngs in figures.items():
                 sections.append((f"Case {name}", "", None, _report_figures(name, pngs)))
             write_comparison_html(os.path.join(args.out, "report.html"),
-                                  "Full-tube model against the experiment (issue 7)", intro,
+                                  "Full-tube model against the experiment", intro,
                                   sections)
     if args.json:
         print(json.dumps(_jsonable(out)))
@@ -261,7 +264,7 @@ def _compare(args, base_params) -> int:
 
 
 # The scan of --scan: every combination (J, K scale, aperture δ in m, ℓ_m in m).
-# outlet_restart_g_ratio is the arch hysteresis (candidate mechanism (a) of issue 7): 0 (none)
+# outlet_restart_g_ratio is the arch hysteresis (candidate mechanism (a) of the comparison): 0 (none)
 # and 1.1, just below the value above which a blocked outlet never restarts at the base case.
 SCAN_GRID = {"mobility_prefactor": (30.0, 60.0, 100.0, 450.0, 1000.0),
              "permeability_scale": (0.1, 1.0, 10.0),
@@ -271,7 +274,8 @@ SCAN_GRID = {"mobility_prefactor": (30.0, 60.0, 100.0, 450.0, 1000.0),
 
 def _scan(args, base_params) -> int:
     import itertools
-    from continuum.tube import analyse_tube, run_tube
+    from continuum.tube import run_tube
+    from continuum.tube_analysis import analyse_tube
     keys = list(SCAN_GRID)
     combos = list(itertools.product(*(SCAN_GRID[k] for k in keys)))
     rows = []

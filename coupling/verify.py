@@ -38,6 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
+from continuum.fronts import first_above
 from continuum.relations import (GAMMA_AIR, P0_PA, carman_kozeny_permeability,
                                  isentropic_slope_consistent, isentropic_slope_paper,
                                  mixture_sound_speed, pressure_diffusivity)
@@ -168,10 +169,10 @@ class FrontTracker:
                 "beads_per_group": self.count.tolist()}
 
 
-def _verify_child(cfg_mapping, run_dir, air_mapping, options, cache_dir=None, progress=None):
-    """Worker side of one verify run: builds the hooks, runs dem's protocol, returns summary."""
+def verify_setup(cfg_mapping, air_mapping, options):
+    """``setup`` of one verify run (:func:`dem.hooks.build_section`): the section config and
+    verify's own hooks (the tracing air coupling, the front tracker), built in the worker."""
     from dem.config import config_from_mapping
-    from dem.run import run_section_inprocess
 
     cfg = config_from_mapping(cfg_mapping)
     hooks = []
@@ -184,22 +185,24 @@ def _verify_child(cfg_mapping, run_dir, air_mapping, options, cache_dir=None, pr
         hooks.append(TracingAirCoupling(params, cfg, initial, record=True))
     if options.get("track_front"):
         hooks.append(FrontTracker(cfg, options.get("track_interval_steps", 4)))
-    return run_section_inprocess(cfg, run_dir, cache_dir=cache_dir, hooks=hooks, progress=progress)
+    return cfg, hooks
 
 
 def _run(cfg_mapping, run_dir, air_mapping, options, progress_label, cache_dir=None):
-    from dem.worker import call_in_worker
+    from dem.config import config_from_mapping
+    from dem.launcher import Launch, launch_section
 
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    from dem.cli import _progress_printer
+    from dem.output import progress_printer
 
     print(f"granpipe verify: {progress_label} …", file=sys.stderr, flush=True)
     # the stage progress bar too: settling a verify bed from scratch takes many minutes
-    out = call_in_worker(_verify_child, cfg_mapping, str(run_dir), air_mapping, options,
-                         cache_dir=cache_dir, progress=_progress_printer(),
-                         log_files=(run_dir / "log.liggghts", run_dir / "screen.txt"))
+    out = launch_section(config_from_mapping(cfg_mapping), run_dir, Launch(),
+                         setup=f"{__name__}:verify_setup",
+                         setup_kwargs={"air_mapping": air_mapping, "options": options},
+                         cache_dir=cache_dir, progress=progress_printer())
     print(f"\ngranpipe verify: {progress_label} done in {time.perf_counter() - t0:.1f} s",
           file=sys.stderr, flush=True)
     return out
@@ -322,12 +325,8 @@ def front_speed_from_displacements(times_s, disp_m, depth_m, open_time_s, fit_ra
     after = d[i_open:] - base
 
     def arrivals(level):
-        out = np.full(depth.size, np.nan)
-        for j in range(depth.size):
-            hit = np.flatnonzero(after[:, j] > level)
-            if hit.size:
-                out[j] = t[i_open + hit[0]]
-        return out
+        first = first_above(after, level, axis=0)
+        return np.where(first >= 0, t[i_open + np.maximum(first, 0)], np.nan)
 
     def fit(arrival):
         sel = in_range & np.isfinite(arrival)
@@ -406,6 +405,7 @@ def _with_protocol(section, static_s, flow_s):
     return out
 
 
+# Long by design: the five checks in order, each a run + its expected value; they share the runs.
 def run_verify(quick=True, out_dir=None, cache_dir=None):
     """Run the five checks; returns a list of :class:`CheckResult` (see module docstring)."""
     from dem.config import config_from_mapping
@@ -535,8 +535,8 @@ def run_verify(quick=True, out_dir=None, cache_dir=None):
                             runs["air_p0"]["front"]["depth_m"], speeds,
                             {k: details[k]["regimes"]["break_depth_m"] for k in details
                              if details[k].get("regimes", {}).get("two_regimes")})
-        plot_isentropic(out_dir / "isentropic.png", out_dir / "air_p0" / "fields.npz", window,
-                        slope_exp, sdet["paper_slope_pa"])
+        dc, dp, _ = isentropic_samples(out_dir / "air_p0" / "fields.npz", window)
+        plot_isentropic(out_dir / "isentropic.png", dc, dp, slope_exp, sdet["paper_slope_pa"])
     except Exception as err:  # a figure must never hide the checks' numbers
         print(f"granpipe verify: plotting failed: {err}", file=sys.stderr)
     v_s4 = float(mixture_sound_speed(c_bed, 4 * P0_PA))

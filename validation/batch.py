@@ -25,8 +25,7 @@ The runs are the grid product (if any) followed by the ``[[runs]]`` entries. Dot
 of the physics: ``run.np`` (MPI ranks, default 1: see :mod:`dem.mpirun`),
 ``run.extra_commands`` (LIGGGHTS commands issued after the deck's physics — experiments,
 and the failure test), ``run.timeout_s``, ``run.checkpoint_interval_s`` (simulated seconds
-between checkpoints, default 0.01; 0 = none: the run then goes through dem's own
-:func:`dem.worker.run_section`), ``run.label`` (cosmetic). Only np and the extra commands
+between checkpoints, default 0.01; 0 = none), ``run.label`` (cosmetic). Only np and the extra commands
 enter the run's identity: the others do not change the physics.
 
 Identity of a run
@@ -42,8 +41,8 @@ Execution
 ---------
 Each run is one Dask task (:func:`execute_run`) on a ``LocalCluster`` (processes, one thread
 per worker, as many workers as cores) or on any scheduler given by address. The task runs
-the section through :func:`dem.worker.run_section` — a fresh child interpreter — or, for
-``run.np > 1``, through ``mpirun`` (:mod:`dem.mpirun`): a LIGGGHTS crash, ``exit(1)`` or
+the section through the one launcher (:func:`validation.sections.run_section`) — in a fresh
+child interpreter or, for ``run.np > 1``, under ``mpirun`` (:mod:`dem.mpirun`): a LIGGGHTS crash, ``exit(1)`` or
 segfault kills that child only, and the task records the ``ERROR:`` line and log tail in the
 run's ``status.json``. Nothing an engine does can fail another run.
 
@@ -89,6 +88,7 @@ import uuid
 from pathlib import Path
 from typing import Any, Mapping
 
+from continuum.files import atomic_target
 from continuum.validate import ParameterError, load_toml
 
 __all__ = ["RunSpec", "Sweep", "load_sweep", "sweep_from_mapping", "execute_run", "run_batch",
@@ -222,7 +222,7 @@ def canonical_hash(config: Mapping, options: Mapping) -> str:
 
 def _resolve(base: Mapping, overrides, where: str):
     """Apply overrides to a copy of base; validate through dem/config.py; → (config, options)."""
-    from dem.config import config_from_mapping
+    from .sections import config_from_mapping
 
     mapping = copy.deepcopy(dict(base))
     options = {}
@@ -324,7 +324,7 @@ def _now() -> str:
 
 
 def _write_json(path, data) -> None:
-    from dem.output import atomic_write_json
+    from continuum.files import atomic_write_json
     atomic_write_json(path, data)
 
 
@@ -405,16 +405,16 @@ def analyse_run(run_dir) -> dict:
     if not (run_dir / "fields.npz").exists():
         out["notes"].append("uncoupled run: no fields.npz, no J or fronts")
         return out
-    from validation.closure import extract_closure
-    from validation.fields import load_fields
-    from validation.fronts import detect_fronts
+    from validation.analysis import fronts_and_closure
 
     try:
-        fields = load_fields(run_dir)
-        fronts = detect_fronts(fields)
+        # the one sequence (resampled onto the uniform grid, as the report); any closure
+        # failure is recorded below, never raised
+        found = fronts_and_closure(run_dir, closure_errors=(Exception,))
     except Exception as err:  # noqa: BLE001 — analysis of odd runs must not fail the batch
         out["notes"].append(f"fronts: {type(err).__name__}: {err}")
         return out
+    fronts = found.fronts
     for kind in ("decompaction", "blockage"):
         fit = fronts.primary(kind)
         if fit is not None:
@@ -425,12 +425,12 @@ def analyse_run(run_dir) -> dict:
             out["notes"].append(f"no {kind} front")
     if fronts.mass_balance:
         out["mass_balance_blockage_speed_m_s"] = _finite(fronts.mass_balance[0].median_m_s)
-    try:
-        closure = extract_closure(fields, fronts=fronts)
+    closure, err = found.closure, found.closure_error
+    if closure is not None:
         out["j"] = _finite(closure.j_closure)
         out["j_ci_lo"], out["j_ci_hi"] = (_finite(x) for x in closure.j_ci)
         out["j_r2"] = _finite(closure.r2)
-    except Exception as err:  # noqa: BLE001
+    else:
         out["notes"].append(f"closure: {type(err).__name__}: {err}")
     return out
 
@@ -495,8 +495,9 @@ def execute_run(spec: dict, out_dir: str, cache_dir: str | None, analyse: bool =
     dict
         ``{"dirname", "state": "done"|"failed"|"skipped-failed", "wall_s", "error"}``.
     """
-    from dem.config import config_from_mapping
     from dem.worker import EngineError
+
+    from .sections import config_from_mapping
 
     run_dir = Path(out_dir) / spec["dirname"]
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -526,27 +527,19 @@ def execute_run(spec: dict, out_dir: str, cache_dir: str | None, analyse: bool =
         progress = _ProgressFile(run_dir)
         try:
             from dem.checkpoint import DEFAULT_INTERVAL_S, has_checkpoint
+            from .sections import Launch, run_section
             resume = has_checkpoint(run_dir)
             every = float(opts.get("checkpoint_interval_s", DEFAULT_INTERVAL_S))
             if resume and every == 0:
                 every = DEFAULT_INTERVAL_S
             status["resumed_from_checkpoint"] = bool(resume)
             _write_json(run_dir / STATUS, status)
-            extra = tuple(opts.get("extra_commands", ()))
-            if int(opts.get("np", 1)) > 1:
-                from dem.mpirun import run_section_mpi
-                run_section_mpi(cfg, run_dir, np=int(opts["np"]), cache_dir=cache_dir,
-                                extra_commands=extra, timeout_s=opts.get("timeout_s"), resume=resume,
-                                checkpoint_every_s=every or None)
-            elif every > 0:
-                from dem.checkpoint import run_section_checkpointed
-                run_section_checkpointed(cfg, run_dir, cache_dir=cache_dir, extra_commands=extra,
-                                         progress=progress, timeout_s=opts.get("timeout_s"),
-                                         checkpoint_every_s=every, resume=resume)
-            else:
-                from dem.worker import run_section
-                run_section(cfg, run_dir, cache_dir=cache_dir, extra_commands=extra,
-                            progress=progress, timeout_s=opts.get("timeout_s"))
+            how = Launch(np=int(opts.get("np", 1)), checkpoint_every_s=every or None, resume=resume,
+                         timeout_s=opts.get("timeout_s"))
+            # an MPI run's rank 0 writes its own progress.json
+            run_section(cfg, run_dir, how, cache_dir=cache_dir,
+                        extra_commands=tuple(opts.get("extra_commands", ())),
+                        progress=None if how.mode == "mpi" else progress)
         except (EngineError, ParameterError, Exception) as err:  # noqa: BLE001 — record, never raise
             status.update({"state": "failed", "finished": _now(), "wall_s": time.perf_counter() - t0,
                            "error_type": type(err).__name__,
@@ -663,6 +656,7 @@ def _open_client(scheduler: str | None, workers: int | None, core_slots: bool = 
     return Client(cluster), cluster
 
 
+# Long by design: one scheduler loop (submit, collect, display, retry) over the shared futures.
 def run_batch(sweep: Sweep, out_dir, *, scheduler: str | None = None, workers: int | None = None,
               retry_failed: bool = False, stream=None, client=None) -> BatchOutcome:
     """Run (or resume) every run of ``sweep`` into ``out_dir`` on Dask; write the results table.
@@ -860,12 +854,11 @@ def write_results(table, out_dir):
     out_dir = Path(out_dir)
     csv_path = atomic_write_text(out_dir / RESULTS_CSV, table.to_csv(index=False, float_format="%.9g"))
     pq_path = out_dir / RESULTS_PARQUET
-    tmp = out_dir / f".{RESULTS_PARQUET}.tmp{os.getpid()}"
     frame = table.copy()
     for col in frame.columns:        # mixed object columns (e.g. lists as JSON) → strings
         if frame[col].dtype == object:
             frame[col] = frame[col].map(lambda v: v if v is None or isinstance(v, str) else json.dumps(v)
                                         if isinstance(v, (list, dict)) else str(v))
-    frame.to_parquet(tmp, index=False)
-    os.replace(tmp, pq_path)
+    with atomic_target(pq_path, ".parquet") as tmp:
+        frame.to_parquet(tmp, index=False)
     return csv_path, pq_path

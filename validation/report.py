@@ -25,12 +25,16 @@ from pathlib import Path
 import numpy as np
 
 from continuum.files import atomic_write_text
+from continuum.html import REPORT_CSS as _CSS
+from continuum.html import html_table as _table
+from continuum.html import md_table as _md_table
 
-from .closure import ClosureResult, ClosureSettings, extract_closure, j_stability
+from .analysis import fronts_and_closure
+from .closure import ClosureResult, ClosureSettings, j_stability
 from .continuum_fit import ContinuumComparison, compare_with_continuum
 from .cycles import cycle_table, forcing_period_s
 from .fields import Fields, load_fields
-from .fronts import FrontAnalysis, FrontRule, detect_fronts
+from .fronts import FrontAnalysis, FrontRule
 from . import diagrams
 
 __all__ = ["RunAnalysis", "analyse_run", "write_report", "SECTIONS", "observations_table",
@@ -68,17 +72,10 @@ def analyse_run(fields: Fields, *, run_continuum: bool = True, stability: bool =
                 closure_settings: ClosureSettings = ClosureSettings(),
                 front_rule: FrontRule = FrontRule(), quiet: bool = True) -> RunAnalysis:
     """Fronts, J closure (with stability), continuum comparison of one run's fields."""
-    from continuum.validate import ParameterError
-    from .closure import resample_uniform
-    fields = resample_uniform(fields)       # one uniform time grid for every analysis
-    _progress("detecting fronts", quiet)
-    fronts = detect_fronts(fields, front_rule)
-    closure, err = None, ""
-    _progress("extracting the J closure", quiet)
-    try:
-        closure = extract_closure(fields, closure_settings, fronts=fronts)
-    except ParameterError as exc:
-        err = str(exc)
+    found = fronts_and_closure(fields, closure_settings, front_rule,
+                               progress=lambda step: _progress(step, quiet))
+    fields, fronts, closure = found.fields, found.fronts, found.closure
+    err = "" if found.closure_error is None else str(found.closure_error)
     rows = []
     if stability and closure is not None:
         _progress("J stability under subsampling and rebinning", quiet)
@@ -296,13 +293,6 @@ def _loop_slopes(fields: Fields, rows):
 
 
 # ------------------------------------------------------------------------------ writers
-_CSS = """body{font-family:sans-serif;max-width:1250px;margin:1em auto;color:#222}
-table{border-collapse:collapse;font-size:13px;margin:.5em 0}td,th{border:1px solid #bbb;
-padding:3px 6px;text-align:left;vertical-align:top}th{background:#eee}img{max-width:100%}
-h2{border-bottom:2px solid #446;margin-top:1.6em}.note{color:#555;font-size:13px}
-.err{color:#a00}"""
-
-
 def _release_section(fields: Fields) -> list[str]:
     """The release-phase J on Lagrangian slabs (validation/closure.py), when the run wrote
     ``slabs.npz``: its key numbers here, the full page as ``closure.html`` beside the report."""
@@ -344,21 +334,7 @@ def _release_section(fields: Fields) -> list[str]:
     return out
 
 
-def _table(rows, header) -> str:
-    out = ["<table><tr>" + "".join(f"<th>{html.escape(h)}</th>" for h in header) + "</tr>"]
-    for row in rows:
-        out.append("<tr>" + "".join(f"<td>{html.escape(str(c))}</td>" for c in row) + "</tr>")
-    out.append("</table>")
-    return "\n".join(out)
-
-
-def _md_table(rows, header) -> str:
-    out = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    for row in rows:
-        out.append("| " + " | ".join(str(c).replace("|", "\\|") for c in row) + " |")
-    return "\n".join(out)
-
-
+# Long by design: the report's sections in reading order, each a few lines of HTML and Markdown.
 def write_report(source, out: str | os.PathLike | None = None, *, analysis: RunAnalysis | None =
                  None, run_continuum: bool = True, stability: bool = True, quiet: bool = True,
                  title: str | None = None) -> tuple[Path, Path]:

@@ -1,14 +1,12 @@
-"""Figures of a full-tube run (continuum/tube.py, issue 7), in the experiment's terms (SPEC §2).
+"""Figures of a full-tube run (continuum/tube.py), in the experiment's terms (SPEC §2).
 
 Every function takes a :class:`continuum.tube.TubeResult` (and the analysis dict of
-:func:`continuum.tube.analyse_tube` where needed), draws with matplotlib's Agg backend and
+:func:`continuum.tube_analysis.analyse_tube` where needed), draws with matplotlib's Agg backend and
 writes one PNG atomically (temporary file in the same directory, then ``os.replace``).
 Nothing here computes physics beyond selecting and averaging recorded arrays.
 """
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 
 import matplotlib
@@ -16,6 +14,8 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+
+from continuum.files import atomic_target  # noqa: E402
 
 
 __all__ = ["plot_spatiotemporal", "plot_probe_traces", "plot_front_and_heights",
@@ -25,12 +25,9 @@ __all__ = ["plot_spatiotemporal", "plot_probe_traces", "plot_front_and_heights",
 
 def _save(fig, path) -> Path:
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".png.tmp")
-    os.close(fd)
-    fig.savefig(tmp, dpi=110, format="png")
+    with atomic_target(path, ".png") as tmp:
+        fig.savefig(tmp, dpi=110, format="png")
     plt.close(fig)
-    os.replace(tmp, path)
     return path
 
 
@@ -63,7 +60,7 @@ def plot_spatiotemporal(result, path) -> Path:
 
 def plot_probe_traces(result, analysis, path) -> Path:
     """Pressure at the four sensors, c at the probe slice, Q_a/(πR²) at the top, q at the outlet."""
-    from continuum.tube import PROBE_HEIGHTS_M
+    from continuum.tube_analysis import PROBE_HEIGHTS_M
     prm = result.params
     t, z = result.time_s, result.z_m
     fig, axes = plt.subplots(4, 1, figsize=(11, 10), sharex=True, constrained_layout=True)
@@ -241,7 +238,7 @@ def plot_sweep(rows, path) -> Path:
 
 
 def plot_mechanisms(rows, path) -> Path:
-    """The candidate mechanisms of a whole-tube cycle over the comparison rows (issue 7):
+    """The candidate mechanisms of a whole-tube cycle over the comparison rows:
     (a) longest single outlet stop against the arch restart threshold r (log scale; blocked
     at the end of the run marked), (b)/(c) period from the δp spectrum and pressure drop at
     950 and 200 mm for the ℓ_m, wave-train and cycle cases against the experiment."""
@@ -304,13 +301,14 @@ def write_comparison_html(path, title: str, intro: str, sections) -> Path:
     """Self-contained HTML report of the comparison (figures embedded as base64 PNG).
 
     ``sections`` is a list of (heading, paragraph text, markdown table or None, list of PNG
-    paths). Reuses validation/report.py's CSS, table and atomic writer.
+    paths). Shares the reports' stylesheet and table writer (continuum/html.py).
     """
     import base64
     import html
-    from validation.report import _CSS, _table, atomic_write_text
+    from continuum.files import atomic_write_text
+    from continuum.html import REPORT_CSS, html_table
     parts = [f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>{html.escape(title)}"
-             f"</title><style>{_CSS}</style></head><body>", f"<h1>{html.escape(title)}</h1>",
+             f"</title><style>{REPORT_CSS}</style></head><body>", f"<h1>{html.escape(title)}</h1>",
              f"<p>{html.escape(intro)}</p>"]
     for heading, text, md_table, pngs in sections:
         parts.append(f"<h2>{html.escape(heading)}</h2>")
@@ -318,7 +316,7 @@ def write_comparison_html(path, title: str, intro: str, sections) -> Path:
             parts.append(f"<p>{html.escape(text)}</p>")
         if md_table:
             header, rows = _markdown_table_rows(md_table)
-            parts.append(_table(rows, header))
+            parts.append(html_table(rows, header))
         for png in pngs:
             png = Path(png)
             if png.exists():
