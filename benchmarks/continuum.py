@@ -31,34 +31,49 @@ from continuum.bubble import (front_speed, initial_profiles, run_bubble,  # noqa
 from continuum.params import BubbleParams  # noqa: E402
 
 
+def _koren_faces(q, ghost, nf):
+    """Upwind face values q_f of faces 1…nf−1 (limited κ = 1/3), the front face nf
+    extrapolated; face 0 is the ghost. Vectorised twin of bubble._koren_slope."""
+    up = np.concatenate(([ghost], q[:nf - 2]))          # q_{k−2} for faces k = 1…nf−1
+    cell = q[:nf - 1]                                     # q_{k−1}
+    down = q[1:nf]                                        # q_k
+    d_up, d_down = cell - up, down - cell
+    mag = np.minimum(np.minimum(2.0 * np.abs(d_up), np.abs(d_up + 2.0 * d_down) / 3.0),
+                     2.0 * np.abs(d_down))
+    slope = np.where(d_up * d_down > 0.0, np.sign(d_up) * mag, 0.0)
+    front = 1.5 * q[nf - 1] - 0.5 * q[nf - 2]
+    return np.concatenate(([ghost], cell + 0.5 * slope, [front]))
+
+
 def numpy_step(c, v, p, v_bf, nf, dxi, dt, J, k_over_eta, c_max, gamma, diff_const, g, rho):
     """One explicit Euler step of the bubble model in vectorised numpy (the baseline).
 
-    The same discretisation as ``continuum.bubble.euler_step`` with constant D and
-    diffusion everywhere (the defaults): conservative upwind c and v above the front,
-    eq. 4 on the nodes, the air jump condition at the front node. Returns new arrays.
+    The same discretisation as ``continuum.bubble.euler_step`` with the default
+    ``"second_order"`` scheme, constant D and diffusion everywhere: limited κ = 1/3 face
+    fluxes of c and v above the front, eq. 4 on the nodes with centred advection, the air
+    jump condition at the front node. Returns new arrays.
     """
-    c_up = np.concatenate(([c_max], c[:nf - 1]))
-    v_up = np.concatenate(([0.0], v[:nf - 1]))
-    w = v[:nf] - v_bf
-    w_up = v_up - v_bf
+    c_f = _koren_faces(c, c_max, nf)
+    w_f = _koren_faces(v, 0.0, nf) - v_bf
+    flux_c = c_f * w_f
+    flux_v = 0.5 * w_f * w_f
     c_new = c.copy()
     v_new = v.copy()
-    c_new[:nf] = c[:nf] - dt / dxi * (c[:nf] * w - c_up * w_up)
+    c_new[:nf] = c[:nf] - dt / dxi * np.diff(flux_c)
     grad_p = np.diff(p[:nf + 1]) / dxi
-    v_new[:nf] = (v[:nf] - dt / dxi * 0.5 * (w * w - w_up * w_up)
+    v_new[:nf] = (v[:nf] - dt / dxi * np.diff(flux_v)
                   + dt * J * (c_max - c[:nf]) * (g - grad_p / (rho * c[:nf])))
     c_node = 0.5 * (c[:-1] + c[1:])
     w_node = 0.5 * (v[:-1] + v[1:]) - v_bf
     pj = p[1:-1]
-    advection = (np.maximum(w_node, 0.0) * (pj - p[:-2])
-                 + np.minimum(w_node, 0.0) * (p[2:] - pj))
+    advection = 0.5 * w_node * (p[2:] - p[:-2])
     rate = (-advection / dxi - gamma * pj / (1.0 - c_node) * np.diff(v) / dxi
             + diff_const * (p[2:] - 2.0 * pj + p[:-2]) / dxi ** 2)
     p_new = p.copy()
     p_new[1:-1] = pj + dt * rate
+    v_plus = 1.5 * v_new[nf - 1] - 0.5 * v_new[nf - 2]
     p_new[nf] = (4.0 * p_new[nf - 1] + 4.0 * p_new[nf + 1] - p_new[nf - 2] - p_new[nf + 2]
-                 + 2.0 * dxi * v_new[nf - 1] / k_over_eta) / 6.0
+                 + 2.0 * dxi * v_plus / k_over_eta) / 6.0
     return c_new, v_new, p_new
 
 
@@ -75,13 +90,15 @@ def numpy_run(prm: BubbleParams):
     t, z, steps = 0.0, 0.0, 0
     for stop in stops:
         while t < stop - 1e-15:
-            v_bf = front_speed(c[nf - 1], v[nf - 1], prm.c_max)
+            v_bf = front_speed(1.5 * c[nf - 1] - 0.5 * c[nf - 2],
+                               1.5 * v[nf - 1] - 0.5 * v[nf - 2], prm.c_max)
             defmax = max(float(np.max(prm.c_max - c[:nf])), 0.0)
             a2 = (prm.gamma * prm.J / prm.grain_density_kg_m3 * float(np.max(p)) * defmax
                   / ((1.0 - prm.c_max) * (prm.c_max - defmax)))
             w_max = max(abs(max(float(np.max(v[:nf])), 0.0) - v_bf),
                         abs(min(float(np.min(v[:nf])), 0.0) - v_bf))
             dt = prm.safety_factor / (2.0 * diff / dxi ** 2 + (w_max + np.sqrt(a2)) / dxi)
+            dt = min(dt, prm.safety_factor * 2.0 * diff / (w_max + np.sqrt(a2)) ** 2)
             landed = t + dt >= stop * (1.0 - 1e-13)
             if landed:
                 dt = stop - t

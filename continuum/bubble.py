@@ -30,17 +30,31 @@ Discretisation
 Staggered 1D grid of ``n`` cells of width dξ; the front sits on node ``nf`` (cells
 0…nf−1 above, nf…n−1 below). c and v are cell values, p is a node value, so ∂p/∂ξ at a
 cell and ∂v/∂ξ at a node are centred two-point differences. Explicit (forward) Euler in
-time, as the paper. c: conservative upwind fluxes F = c w (w > 0, so the upwind side is the
-cell above; the top ghost cell is c_max, v = 0). v: conservative upwind flux w²/2 of the
-same form (this is the upwind v ∂v/∂z). p: first-order upwind advection, centred
-∂v/∂ξ and ∂²p/∂ξ². The front node is not advanced by the PDE: it is set from the air jump
-condition with second-order one-sided gradients,
+time, as the paper. c and v: conservative fluxes F = c w and w²/2 (the latter is the
+upwind v ∂v/∂z of the paper) at the faces, with the face values taken from the upwind side
+(w > 0: the cell above; the top ghost cell is c_max, v = 0). ``advection_scheme``:
+
+- ``"second_order"`` (default): face values from a limited κ = 1/3 reconstruction of the
+  upwind cell, q_f = q_i + ½ s_i, s_i = Koren-limited (q_i − q_{i−1} + 2(q_{i+1} − q_i))/3
+  (third-order fluxes in smooth monotone regions, TVD, so c never exceeds c_max); the
+  front face extrapolated from the last two cells, 1.5 q_{nf−1} − 0.5 q_{nf−2}; p advected
+  with the centred difference w (p_{j+1} − p_{j−1})/(2 dξ). Observed order 2.
+- ``"upwind_cv"``: first-order upwind c and v (last cell at the front), centred p.
+- ``"first_order"``: upwind c, v and p (the scheme before issue 14: its ΔA_p/Δz at 2 mm is
+  ≈ 10 % below the mesh-converged value).
+
+Centred advection under forward Euler is stable because the pressure diffuses: the cell
+Péclet number w dξ/D is ≈ 0.06 at the paper's parameters; the time step also obeys
+(w + a)² dt ≤ 2D, never binding there. ∂²p/∂ξ² is centred. The front node is not
+advanced by the PDE: it is set from the air jump condition with second-order one-sided
+gradients,
 
     (K/η_a) [(3p_f − 4p_{f−1} + p_{f−2}) + (3p_f − 4p_{f+1} + p_{f+2})]/(2 dξ) = v⁺,
 
-and v_bf is recomputed from the grain jump condition with c⁺, v⁺ the last cell above the
-front. With that v_bf the grain flux into the front equals the flux c_max·|v_bf| fed at the
-top, so the grain deficit ∫(c_max − c) dξ is conserved to round-off.
+and v_bf is recomputed from the grain jump condition with the face values c⁺, v⁺ of the
+scheme (:func:`front_state`). With that v_bf the grain flux into the front equals the flux
+c_max·|v_bf| fed at the top, so the grain deficit ∫(c_max − c) dξ is conserved to
+round-off.
 
 Time step: dt = safety / (2 D_max/dξ² + (w_max + a_max)/dξ), the monotonicity limit of
 explicit upwind advection–diffusion, with a² = γ p J (c_max − c)/((1 − c) ρ c) the speed
@@ -49,20 +63,35 @@ land on every snapshot time. Forward Euler of that wave pair alone would be unst
 diffusion D ∂²p/∂ξ² stabilises it as long as a² dt ≲ 2D, which holds by orders of magnitude
 (a ≈ 10 m/s, dt ≈ 4 µs, D ≈ 0.4 m²/s).
 
+Short waves: the J closure is ill-posed
+---------------------------------------
+Linearised about packing at (or near) c_max, a perturbation e^{ikξ+σt} of the deficit u
+and of v obeys σ u = i k c v, σ v = J g u (the mobility J (c_max − c) times gravity), so
+σ² = i k c J g: the growth rate Re σ = √(k c J g / 2) has no upper bound in k (Hadamard
+ill-posed; the pressure coupling only subtracts a²/D ≈ 260 s⁻¹ inside the bubble). At the
+grid scale of 1 mm, √(k c J g/2) ≈ 2000 s⁻¹. A scheme therefore converges only while its
+own dissipation keeps the seeds (round-off, any step in the data) from growing: upwind's
+numerical grain diffusion w dξ/2 (≈ 0.012 m²/s at 2 mm) does at every mesh tried
+(0.25 mm included); the second-order scheme's dissipation ∝ dξ³ does at 2 and 1 mm (the
+same ΔA_p/Δz as the extrapolated upwind sequence, within 0.2 %) but not at 0.5 mm, where
+round-off grows by e^{30} in 27 ms and spoils the run far above the bubble. The paper's
+results are those of its scheme (explicit upwind at 2 mm), whose numerical diffusion is
+part of what it computed; continuum/reproduce.py says where that matters.
+
 The known trap
 --------------
-Linearised about the static packing the problem is convectively unstable: in the front
-frame everything streams down into the front, and any deficit on its way grows. Packing at
-exactly c_max never starts to move (the J term vanishes), so the bubble seen at 27 ms is
-made of what was the initial 1/cosh tail: the front eats ≈ 0.32 m of it at the defaults,
-material that started at 1e-3 of the peak deficit. A tail truncated by the top boundary
-(or cut too high) is a step in that material; it grows on its way down into a spurious
-second structure whose size depends on the mesh, and when it reaches the front the run
-degenerates (c⁺ → c_max). The initial tails are therefore cut to exactly zero at
-``tail_cutoff`` = 1e-7 (0.84 m above the front at the default width), the domain is
-checked to hold the cut, and the top boundary only ever feeds exact static packing;
-tests/continuum/test_continuum_bubble.py checks that moving either boundary or the cut
-changes nothing (< 1e-3) and that a 1 % cut does break the run.
+The problem is also convectively unstable: in the front frame everything streams down into
+the front, and any deficit on its way grows. Packing at exactly c_max never starts to move
+(the J term vanishes), so the bubble seen at 27 ms is made of what was the initial 1/cosh
+tail: the front eats ≈ 0.32 m of it at the defaults, material that started at 1e-3 of the
+peak deficit. A tail truncated by the top boundary (or cut too high) is a step in that
+material; it grows on its way down into a spurious second structure whose size depends on
+the mesh, and when it reaches the front the run degenerates (c⁺ → c_max). The initial
+tails are therefore tapered smoothly (a C∞ step between the levels 100·``tail_cutoff`` and
+``tail_cutoff`` = 1e-7, i.e. 0.61–0.84 m above the front at the default width) to exactly
+zero, the domain is checked to hold the taper, and the top boundary only ever feeds exact
+static packing; tests/continuum/test_continuum_bubble.py checks that moving either boundary
+or the cut changes nothing (< 1e-3) and that a hard 1 % cut does break the run.
 
 Kernels (``@njit(cache=True)``) take arrays and scalars only; :func:`run_bubble` is the
 thin driver that unpacks :class:`continuum.params.BubbleParams`, and
@@ -99,6 +128,13 @@ def _finite(a, b, c):
     return abs(a) < 1e300 and abs(b) < 1e300 and abs(c) < 1e300
 
 
+# Advection schemes (BubbleParams.advection_scheme -> kernel code): a bit mask,
+# 1 = c second order, 2 = v second order, 4 = p centred.
+_C_HI, _V_HI, _P_CENTRED = 1, 2, 4
+SCHEME_CODES = {"second_order": _C_HI | _V_HI | _P_CENTRED, "upwind_cv": _P_CENTRED,
+                "first_order": 0}
+# (the kernel treats c and v alike: both or neither second order)
+
 # Status codes returned by the kernel.
 _OK, _TOO_MANY_STEPS, _FRONT_DEGENERATE, _NONFINITE = 0, 1, 2, 3
 _STATUS_TEXT = {
@@ -129,6 +165,36 @@ def front_speed(c_plus, v_plus, c_max):
 
 
 @njit(cache=True, fastmath=_FASTMATH, error_model="numpy")
+def _koren_slope(d_up, d_down):
+    """Limited slope of a cell from its upwind and downwind differences (Koren's limiter).
+
+    In smooth monotone regions it is (d_up + 2 d_down)/3, the κ = 1/3 reconstruction whose
+    fluxes are third-order; at extrema it is 0 and elsewhere at most twice either
+    difference (TVD), so the face values never overshoot the neighbouring cells and c never
+    exceeds c_max: with c > c_max the J closure's mobility J (c_max − c) turns negative.
+    Written with min/max only (sign·min(2|d_up|, |d_up + 2 d_down|/3, 2|d_down|) when the
+    signs agree, else 0) so that the face loop vectorises.
+    """
+    a = 2.0 * d_up
+    b = (d_up + 2.0 * d_down) * (1.0 / 3.0)
+    e = 2.0 * d_down
+    return max(0.0, min(min(a, b), e)) + min(0.0, max(max(a, b), e))
+
+
+@njit(cache=True, fastmath=_FASTMATH, error_model="numpy")
+def front_state(c, v, nf, scheme):
+    """(c⁺, v⁺): the grain state on the upper side of the front (face ``nf``).
+
+    A first-order field (``scheme`` without its bit): the last cell's value. A second-order
+    one: the linear extrapolation of the last two cells to the face, 1.5 q_{nf−1} −
+    0.5 q_{nf−2} (the cell below the front is not used: c and v jump there).
+    """
+    cp = (1.5 * c[nf - 1] - 0.5 * c[nf - 2]) if (scheme & _C_HI) else c[nf - 1]
+    vp = (1.5 * v[nf - 1] - 0.5 * v[nf - 2]) if (scheme & _V_HI) else v[nf - 1]
+    return cp, vp
+
+
+@njit(cache=True, fastmath=_FASTMATH, error_model="numpy")
 def _front_pressure(p, nf, dxi, v_plus, k_over_eta):
     """p at the front node from the air jump condition (second-order one-sided gradients)."""
     return (4.0 * p[nf - 1] + 4.0 * p[nf + 1] - p[nf - 2] - p[nf + 2]
@@ -151,16 +217,21 @@ def jump_residual(p, nf, dxi, v_plus, k_over_eta):
 
 @njit(cache=True, fastmath=_FASTMATH, error_model="numpy")
 def euler_step(c, v, p, v_bf, nf, dxi, dt, J, k_over_eta, c_max, gamma, p_amb, g, rho,
-               diff_const, local_diffusivity, diffusion_in_flowing, c_new, v_new, p_new):
+               diff_const, local_diffusivity, diffusion_in_flowing, scheme, flux_c, flux_v,
+               c_new, v_new, p_new):
     """One explicit Euler step of c, v (cells above the front) and p (all nodes).
 
     Parameters
     ----------
     c, v : (n,) cell particle fraction and grain velocity, m/s (down positive).
-    p : (n+1,) node pressure, Pa. v_bf : front velocity of this step, m/s.
+    p : (n+1,) node pressure, Pa. v_bf : front velocity of this step, m/s (from
+        :func:`front_state` of this state, so the flux into the front is c_max |v_bf|).
     nf : front node (cells 0…nf−1 above). dxi, dt : mesh (m) and step (s).
     J, k_over_eta (K/η_a, m²/(Pa s)), c_max, gamma, p_amb (Pa), g, rho : physics.
     diff_const : D (m²/s) when not ``local_diffusivity``.
+    scheme : a value of SCHEME_CODES (bit mask: _C_HI, _V_HI limited κ = 1/3 upwind-biased
+        faces of c, v, else upwind; _P_CENTRED centred advection of p, else upwind).
+    flux_c, flux_v : (n+1,) scratch for the face fluxes c w and w²/2.
     c_new, v_new, p_new : outputs (cells below the front are left as they are; nodes 0
         and n keep p₀; the front node is set from the air jump condition).
 
@@ -181,27 +252,50 @@ def euler_step(c, v, p, v_bf, nf, dxi, dt, J, k_over_eta, c_max, gamma, p_amb, g
     inv_dx = 1.0 / dxi
     inv_dx2 = inv_dx * inv_dx
     lam = dt * inv_dx
-    # ---- grains above the front: conservative upwind (w > 0: upwind cell is above)
-    w0 = v[0] - v_bf
-    w_top = -v_bf                      # top ghost cell: static packing, c = c_max, v = 0
-    c_new[0] = c[0] - lam * (c[0] * w0 - c_max * w_top)
-    v_new[0] = (v[0] - lam * 0.5 * (w0 * w0 - w_top * w_top)
-                + dt * J * (c_max - c[0]) * (g - (p[1] - p[0]) * inv_dx / (rho * c[0])))
-    for i in range(1, nf):
-        w = v[i] - v_bf
-        w_up = v[i - 1] - v_bf
-        c_new[i] = c[i] - lam * (c[i] * w - c[i - 1] * w_up)
-        v_new[i] = (v[i] - lam * 0.5 * (w * w - w_up * w_up)
+    # ---- grain face fluxes above the front (w > 0: the upwind side is the cell above).
+    # face 0: top ghost cell, static packing (c = c_max, v = 0); face nf: the front.
+    w_top = -v_bf
+    flux_c[0] = c_max * w_top
+    flux_v[0] = 0.5 * w_top * w_top
+    if scheme & (_C_HI | _V_HI):
+        # face 1: the upwind cell 0 has the static ghost cell above it
+        cf = c[0] + 0.5 * _koren_slope(c[0] - c_max, c[1] - c[0])
+        wf = v[0] + 0.5 * _koren_slope(v[0], v[1] - v[0]) - v_bf
+        flux_c[1] = cf * wf
+        flux_v[1] = 0.5 * wf * wf
+        # faces 2…nf−1, indexed from the cell two above (numba's negative-index check on
+        # c[k − 2] kept the loop from vectorising: 5x slower)
+        for i in range(nf - 2):
+            c0, c1, c2 = c[i], c[i + 1], c[i + 2]
+            v0, v1, v2 = v[i], v[i + 1], v[i + 2]
+            cf = c1 + 0.5 * _koren_slope(c1 - c0, c2 - c1)
+            wf = v1 + 0.5 * _koren_slope(v1 - v0, v2 - v1) - v_bf
+            flux_c[i + 2] = cf * wf
+            flux_v[i + 2] = 0.5 * wf * wf
+    else:
+        for k in range(1, nf):
+            wf = v[k - 1] - v_bf
+            flux_c[k] = c[k - 1] * wf
+            flux_v[k] = 0.5 * wf * wf
+    c_plus, v_plus = front_state(c, v, nf, scheme)
+    w_plus = v_plus - v_bf
+    flux_c[nf] = c_plus * w_plus
+    flux_v[nf] = 0.5 * w_plus * w_plus
+    for i in range(nf):
+        c_new[i] = c[i] - lam * (flux_c[i + 1] - flux_c[i])
+        v_new[i] = (v[i] - lam * (flux_v[i + 1] - flux_v[i])
                     + dt * J * (c_max - c[i]) * (g - (p[i + 1] - p[i]) * inv_dx / (rho * c[i])))
     # ---- pressure above the front, nodes 1…nf−1: all terms of eq. 4
     p_new[0] = p[0]
     p_new[n] = p[n]
+    upwind = (scheme & _P_CENTRED) == 0
     for j in range(1, nf):
         c_node = 0.5 * (c[j - 1] + c[j])
         w = 0.5 * (v[j - 1] + v[j]) - v_bf
-        w_pos = max(w, 0.0)
-        w_neg = min(w, 0.0)
-        advection = w_pos * (p[j] - p[j - 1]) + w_neg * (p[j + 1] - p[j])
+        if upwind:
+            advection = max(w, 0.0) * (p[j] - p[j - 1]) + min(w, 0.0) * (p[j + 1] - p[j])
+        else:
+            advection = 0.5 * w * (p[j + 1] - p[j - 1])
         if local_diffusivity:
             diff = gamma * p[j] * k_over_eta / (1.0 - c_node)
         else:
@@ -221,18 +315,18 @@ def euler_step(c, v, p, v_bf, nf, dxi, dt, J, k_over_eta, c_max, gamma, p_amb, g
     # ---- pressure below the front, nodes nf+1…n−1: static packing (c = c_max, v = 0)
     # advected at w = −v_bf > 0 and diffusing
     w_static = -v_bf
-    if local_diffusivity:
-        d_factor = gamma * k_over_eta / (1.0 - c_max)
-        for j in range(nf + 1, n):
-            p_new[j] = p[j] + dt * (-w_static * (p[j] - p[j - 1]) * inv_dx
-                                    + d_factor * p[j] * (p[j + 1] - 2.0 * p[j] + p[j - 1])
-                                    * inv_dx2)
-    else:
-        for j in range(nf + 1, n):
-            p_new[j] = p[j] + dt * (-w_static * (p[j] - p[j - 1]) * inv_dx
-                                    + diff_const * (p[j + 1] - 2.0 * p[j] + p[j - 1]) * inv_dx2)
+    d_factor = gamma * k_over_eta / (1.0 - c_max)
+    for j in range(nf + 1, n):
+        if upwind:
+            advection = w_static * (p[j] - p[j - 1])
+        else:
+            advection = 0.5 * w_static * (p[j + 1] - p[j - 1])
+        diff = d_factor * p[j] if local_diffusivity else diff_const
+        p_new[j] = p[j] + dt * (-advection * inv_dx
+                                + diff * (p[j + 1] - 2.0 * p[j] + p[j - 1]) * inv_dx2)
     # ---- front node: air jump condition with the new neighbours and the new v⁺
-    p_new[nf] = _front_pressure(p_new, nf, dxi, v_new[nf - 1], k_over_eta)
+    v_plus_new = front_state(c_new, v_new, nf, scheme)[1]
+    p_new[nf] = _front_pressure(p_new, nf, dxi, v_plus_new, k_over_eta)
     # ---- diagnostics of the new state (separate branch-free reductions)
     vmax = 0.0
     vmin = 0.0
@@ -264,7 +358,7 @@ def euler_step(c, v, p, v_bf, nf, dxi, dt, J, k_over_eta, c_max, gamma, p_amb, g
 @njit(cache=True, fastmath=_FASTMATH, error_model="numpy")
 def integrate_bubble(c_init, v_init, p_init, nf, dxi, t_end, snap_times, J, k_perm, c_max,
                      gamma, p_amb, eta, g, rho, local_diffusivity, diffusion_in_flowing,
-                     safety, snap_c, snap_v, snap_p, hist):
+                     safety, scheme, snap_c, snap_v, snap_p, hist):
     """Integrate the front-frame bubble model from t = 0 to ``t_end`` (explicit Euler).
 
     Parameters
@@ -275,6 +369,7 @@ def integrate_bubble(c_init, v_init, p_init, nf, dxi, t_end, snap_times, J, k_pe
     t_end : s. snap_times : (ns,) increasing profile times, s.
     J, k_perm (m²), c_max, gamma, p_amb (Pa), eta (Pa s), g (m/s²), rho (kg/m³) : physics.
     local_diffusivity, diffusion_in_flowing : bool, see BubbleParams. safety : dt factor.
+    scheme : a value of SCHEME_CODES (see :func:`euler_step`).
     snap_c, snap_v : (ns, n) and snap_p : (ns, n+1) outputs.
     hist : (m, N_HIST) output, one row per stored state (row 0 = t = 0), columns
         H_TIME … H_DT (time s, front z m, front velocity m/s, min δp Pa, max v m/s,
@@ -291,6 +386,8 @@ def integrate_bubble(c_init, v_init, p_init, nf, dxi, t_end, snap_times, J, k_pe
     c_new = c.copy()
     v_new = v.copy()
     p_new = p.copy()
+    flux_c = np.empty(n + 1)
+    flux_v = np.empty(n + 1)
     k_over_eta = k_perm / eta
     diff_const = gamma * p_amb * k_over_eta / (1.0 - c_max)
     max_rows = hist.shape[0]
@@ -300,7 +397,8 @@ def integrate_bubble(c_init, v_init, p_init, nf, dxi, t_end, snap_times, J, k_pe
     t = 0.0
     z_front = 0.0
     k_snap = 0
-    v_bf = front_speed(c[nf - 1], v[nf - 1], c_max)
+    c_plus, v_plus = front_state(c, v, nf, scheme)
+    v_bf = front_speed(c_plus, v_plus, c_max)
     # diagnostics of the initial state
     vmax = 0.0
     vmin = 0.0
@@ -328,7 +426,7 @@ def integrate_bubble(c_init, v_init, p_init, nf, dxi, t_end, snap_times, J, k_pe
     hist[0, H_VMAX] = vmax
     hist[0, H_DEFMAX] = defmax
     hist[0, H_DEFICIT] = deficit * dxi
-    hist[0, H_JUMP] = jump_residual(p, nf, dxi, v[nf - 1], k_over_eta)
+    hist[0, H_JUMP] = jump_residual(p, nf, dxi, v_plus, k_over_eta)
     hist[0, H_DT] = 0.0
     status = _OK
 
@@ -347,7 +445,7 @@ def integrate_bubble(c_init, v_init, p_init, nf, dxi, t_end, snap_times, J, k_pe
             break
         # c⁺ must stay below c_max (else |v_bf| is unbounded) and grains must not overtake
         # the front (w⁺ < 0); w⁺ = 0 is the static limit (v ≡ 0, used by the diffusion test)
-        if not (c[nf - 1] < c_max) or not (v[nf - 1] - v_bf >= 0.0):
+        if not (c_plus < c_max) or not (v_plus - v_bf >= 0.0):
             status = _FRONT_DEGENERATE
             break
         # ---- time step from the stability limits of the current state
@@ -357,6 +455,13 @@ def integrate_bubble(c_init, v_init, p_init, nf, dxi, t_end, snap_times, J, k_pe
             diff_max = diff_const
         w_max = max(abs(vmax - v_bf), abs(vmin - v_bf))
         dt = safety / (2.0 * diff_max * inv_dx * inv_dx + (w_max + amax) * inv_dx)
+        # centred advection under forward Euler needs (w + a)² dt ≤ 2 D as well (never
+        # binding at the paper's parameters: 2D/(w + a)² ≈ 1 ms against dt ≈ 4 µs)
+        if local_diffusivity:
+            diff_min = gamma * pmin * k_over_eta / (1.0 - c_max + max(defmax, 0.0))
+        else:
+            diff_min = diff_const
+        dt = min(dt, safety * 2.0 * diff_min / ((w_max + amax) * (w_max + amax) + 1e-300))
         target = t_end
         if k_snap < ns and snap_times[k_snap] < target:
             target = snap_times[k_snap]
@@ -367,7 +472,8 @@ def integrate_bubble(c_init, v_init, p_init, nf, dxi, t_end, snap_times, J, k_pe
 
         vmax, vmin, defmax, deficit, amax, pmin, pmax, checksum = euler_step(
             c, v, p, v_bf, nf, dxi, dt, J, k_over_eta, c_max, gamma, p_amb, g, rho,
-            diff_const, local_diffusivity, diffusion_in_flowing, c_new, v_new, p_new)
+            diff_const, local_diffusivity, diffusion_in_flowing, scheme, flux_c, flux_v,
+            c_new, v_new, p_new)
         z_front += v_bf * dt
         t = target if landed else t + dt
         c, c_new = c_new, c
@@ -376,7 +482,8 @@ def integrate_bubble(c_init, v_init, p_init, nf, dxi, t_end, snap_times, J, k_pe
         if not _finite(checksum, pmin, pmax):
             status = _NONFINITE
             break
-        v_bf = front_speed(c[nf - 1], v[nf - 1], c_max)
+        c_plus, v_plus = front_state(c, v, nf, scheme)
+        v_bf = front_speed(c_plus, v_plus, c_max)
         row += 1
         hist[row, H_TIME] = t
         hist[row, H_FRONT_Z] = z_front
@@ -385,7 +492,7 @@ def integrate_bubble(c_init, v_init, p_init, nf, dxi, t_end, snap_times, J, k_pe
         hist[row, H_VMAX] = vmax
         hist[row, H_DEFMAX] = defmax
         hist[row, H_DEFICIT] = deficit * dxi
-        hist[row, H_JUMP] = jump_residual(p, nf, dxi, v[nf - 1], k_over_eta)
+        hist[row, H_JUMP] = jump_residual(p, nf, dxi, v_plus, k_over_eta)
         hist[row, H_DT] = dt
     return row + 1, status
 
@@ -393,7 +500,7 @@ def integrate_bubble(c_init, v_init, p_init, nf, dxi, t_end, snap_times, J, k_pe
 @njit(cache=True, parallel=True, fastmath=_FASTMATH, error_model="numpy")
 def _integrate_batch(c_init, v_init, p_init, nf, dxi, t_end, snap_times, J, k_perm, c_max,
                      gamma, p_amb, eta, g, rho, local_diffusivity, diffusion_in_flowing,
-                     safety, snap_c, snap_v, snap_p, hist, offsets, rows, status):
+                     safety, scheme, snap_c, snap_v, snap_p, hist, offsets, rows, status):
     """Run ``integrate_bubble`` for each row r of the per-run arrays in parallel (prange).
 
     c_init, v_init : (nr, n); p_init : (nr, n+1); J, k_perm, c_max : (nr,);
@@ -404,7 +511,7 @@ def _integrate_batch(c_init, v_init, p_init, nf, dxi, t_end, snap_times, J, k_pe
         nrow, st = integrate_bubble(c_init[r], v_init[r], p_init[r], nf, dxi, t_end,
                                     snap_times, J[r], k_perm[r], c_max[r], gamma, p_amb,
                                     eta, g, rho, local_diffusivity, diffusion_in_flowing,
-                                    safety, snap_c[r], snap_v[r], snap_p[r],
+                                    safety, scheme, snap_c[r], snap_v[r], snap_p[r],
                                     hist[offsets[r]:offsets[r + 1]])
         rows[r] = nrow
         status[r] = st
@@ -414,10 +521,23 @@ def _integrate_batch(c_init, v_init, p_init, nf, dxi, t_end, snap_times, J, k_pe
 # Initial state and analysis (vectorised numpy, no loops over cells)
 # ---------------------------------------------------------------------------------------
 def _sech_cut(x, width, cutoff):
-    """1/cosh(x/width), set to exactly 0 where below ``cutoff`` (overflow-safe)."""
+    """1/cosh(x/width) tapered smoothly to exactly 0 at the level ``cutoff``.
+
+    Between the levels 100·cutoff and cutoff the tail is multiplied by a C∞ step (the
+    e^{−1/s} construction), so there is no step in the data for the J closure's short-wave
+    growth to feed on (see the module docstring); below ``cutoff`` it is exactly zero.
+    """
     arg = np.minimum(np.abs(x) / width, 700.0)
     out = 1.0 / np.cosh(arg)
-    out[out < cutoff] = 0.0
+    x_hi = math.acosh(1.0 / min(100.0 * cutoff, 1.0))
+    x_lo = math.acosh(1.0 / cutoff)
+    if x_lo > x_hi:
+        s = np.clip((arg - x_hi) / (x_lo - x_hi), 0.0, 1.0)
+        with np.errstate(divide="ignore", over="ignore"):
+            f_in = np.where(s < 1.0, np.exp(-1.0 / np.maximum(1.0 - s, 1e-300)), 0.0)
+            f_out = np.where(s > 0.0, np.exp(-1.0 / np.maximum(s, 1e-300)), 0.0)
+        out = out * f_in / (f_in + f_out)
+    out[arg >= x_lo] = 0.0
     return out
 
 
@@ -714,7 +834,8 @@ def run_bubble(params: BubbleParams | None = None) -> BubbleResult:
             params.permeability_m2, params.c_max, params.gamma, params.p0_pa,
             params.air_viscosity_pa_s, params.gravity_m_s2, params.grain_density_kg_m3,
             params.diffusivity_mode == "local", params.diffusion_in_flowing_region,
-            params.safety_factor, snap_c, snap_v, snap_p, hist)
+            params.safety_factor, SCHEME_CODES[params.advection_scheme],
+            snap_c, snap_v, snap_p, hist)
         wall = time.perf_counter() - start
         if status == _TOO_MANY_STEPS and rows_alloc < params.max_steps + 1:
             rows_alloc = min(4 * rows_alloc, params.max_steps + 1)
@@ -774,7 +895,7 @@ def run_bubble_batch(params_list) -> list:
                      base.gamma, base.p0_pa, base.air_viscosity_pa_s, base.gravity_m_s2,
                      base.grain_density_kg_m3, base.diffusivity_mode == "local",
                      base.diffusion_in_flowing_region, base.safety_factor,
-                     snap_c, snap_v, snap_p, hist, offsets, rows, status)
+                     SCHEME_CODES[base.advection_scheme], snap_c, snap_v, snap_p, hist, offsets, rows, status)
     wall = (time.perf_counter() - start) / nr
     results = []
     for r, prm in enumerate(params_list):

@@ -151,6 +151,7 @@ PARAM_OPTIONS = (
     ("amplification_definition", "choice", "fit", "how ΔA_p/Δz is measured"),
     ("slope_window_m", "float", 0.01, "travel window of 'max_slope', m"),
     ("safety_factor", "float", 0.8, "fraction of the stability limit used as dt"),
+    ("advection_scheme", "choice", "second_order", "spatial discretisation"),
     ("gamma", "float", 1.4, "adiabatic index"),
     ("p0_pa", "float", 100000.0, "ambient pressure, Pa"),
     ("air_viscosity_pa_s", "float", 1.85e-05, "air viscosity, Pa s"),
@@ -162,6 +163,7 @@ PARAM_CHOICES = {
     "pressure_amplitude_rule": ("consistent", "paper", "given"),
     "diffusivity_mode": ("constant", "local"),
     "amplification_definition": ("fit", "max_slope", "max_abs_slope", "secant"),
+    "advection_scheme": ("second_order", "upwind_cv", "first_order"),
 }
 
 

@@ -64,11 +64,12 @@ Open choices and why their defaults were chosen
     travel window of the local slopes of ``"max_slope"`` (five meshes: smooths the
     grid-scale jitter of a minimum taken over nodes).
 ``tail_cutoff`` = 1e-7
-    1/cosh values below this fraction of the peak are set to exactly zero, so the top of the
-    domain carries c = c_max, v = 0 and p = p₀ exactly; at W = 0.05 m the cut lies 0.84 m
-    above the front. The front eats ≈ 0.32 m of the initial tail in 27 ms (down to the
-    1e-3 level), so any cutoff ≤ 1e-4 gives the same result; a cutoff of 1e-2 brings the
-    cut edge into the front at ≈ 22 ms and the run degenerates (the known trap).
+    the 1/cosh tails are tapered smoothly (C∞) from 100× this fraction of the peak down to
+    exactly zero at it, so the top of the domain carries c = c_max, v = 0 and p = p₀
+    exactly and the data have no step for the J closure's short-wave growth to amplify
+    (bubble.py); at W = 0.05 m the taper lies 0.61–0.84 m above the front. The front eats
+    ≈ 0.32 m of the initial tail in 27 ms (down to the 1e-3 level), so any cutoff ≤ 1e-6
+    gives the same result; a hard cut at 1e-2 breaks the run (the known trap).
 ``domain_above_front_m`` = 0.9 m
     part of the 1.4 m domain above the initial front: it must hold the tail down to
     ``tail_cutoff`` (checked on construction). The 0.5 m below is ≈ 5 diffusion lengths
@@ -76,6 +77,11 @@ Open choices and why their defaults were chosen
 ``safety_factor`` = 0.8
     fraction of the explicit stability limit used as time step (see bubble.py); halving it
     changes the outputs by < 1e-3 relative.
+``advection_scheme`` = "second_order"
+    numerics, not an open choice of the paper: the default is second order in space (its
+    ΔA_p/Δz at 2 mm equals the mesh-converged value within 0.1 %); ``"upwind_cv"`` and
+    ``"first_order"`` are kept for the convergence study (bubble.py says why only upwind
+    c and v run at meshes below 1 mm).
 """
 from __future__ import annotations
 
@@ -88,11 +94,12 @@ from continuum.validate import (ParameterError, require_choice, require_positive
                                 require_range)
 
 __all__ = ["BubbleParams", "PRESSURE_AMPLITUDE_RULES", "DIFFUSIVITY_MODES",
-           "AMPLIFICATION_DEFINITIONS", "DEFAULT_SNAPSHOT_TIMES_S"]
+           "AMPLIFICATION_DEFINITIONS", "ADVECTION_SCHEMES", "DEFAULT_SNAPSHOT_TIMES_S"]
 
 PRESSURE_AMPLITUDE_RULES = ("consistent", "paper", "given")
 DIFFUSIVITY_MODES = ("constant", "local")
 AMPLIFICATION_DEFINITIONS = ("fit", "max_slope", "max_abs_slope", "secant")
+ADVECTION_SCHEMES = ("second_order", "upwind_cv", "first_order")
 DEFAULT_SNAPSHOT_TIMES_S = (0.0, 9e-3, 15e-3, 21e-3, 27e-3)
 
 
@@ -134,6 +141,8 @@ class BubbleParams:
         Definition of ΔA_p/Δz (module docstring).
     safety_factor : float
         Fraction of the explicit stability limit used as time step, (0, 1].
+    advection_scheme : str
+        ``"second_order"`` or ``"first_order"`` (the spatial discretisation; bubble.py).
     gamma, p0_pa, air_viscosity_pa_s, gravity_m_s2, grain_density_kg_m3 : float
         SPEC §3 constants.
     max_steps : int
@@ -163,6 +172,7 @@ class BubbleParams:
     amplification_definition: str = "fit"
     slope_window_m: float = 0.01
     safety_factor: float = 0.8
+    advection_scheme: str = "second_order"
     gamma: float = relations.GAMMA_AIR
     p0_pa: float = relations.P0_PA
     air_viscosity_pa_s: float = relations.AIR_VISCOSITY_PA_S
@@ -226,6 +236,7 @@ class BubbleParams:
                        AMPLIFICATION_DEFINITIONS)
         require_range("slope_window_m", self.slope_window_m, 0.0, 1.0, lo_open=True)
         require_range("safety_factor", self.safety_factor, 0.0, 1.0, lo_open=True)
+        require_choice("advection_scheme", self.advection_scheme, ADVECTION_SCHEMES)
         require_range("gamma", self.gamma, 1.0, 2.0)
         require_range("p0_pa", self.p0_pa, 0.0, 1e8, lo_open=True)
         require_positive("air_viscosity_pa_s", self.air_viscosity_pa_s)

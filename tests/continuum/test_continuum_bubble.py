@@ -47,7 +47,9 @@ def test_air_jump_condition_holds_at_every_step(paper_run):
         below = np.polyfit(xi[nf:nf + 6], p[nf:nf + 6], 2)
         grad_above = np.polyval(np.polyder(above), 0.0)
         grad_below = np.polyval(np.polyder(below), 0.0)
-        v_plus = paper_run.grain_velocity_m_s[k][nf - 1]
+        v_plus = bubble.front_state(paper_run.particle_fraction[k],
+                                    paper_run.grain_velocity_m_s[k], nf,
+                                    bubble.SCHEME_CODES[prm.advection_scheme])[1]
         flux_jump = prm.permeability_m2 / prm.air_viscosity_pa_s * (grad_above - grad_below)
         assert flux_jump == pytest.approx(v_plus, rel=0.03)
 
@@ -55,9 +57,10 @@ def test_air_jump_condition_holds_at_every_step(paper_run):
 def test_grain_jump_condition_sets_the_front_velocity(paper_run):
     prm = paper_run.params
     nf = prm.n_cells_above
+    scheme = bubble.SCHEME_CODES[prm.advection_scheme]
     for k, t in enumerate(paper_run.snapshot_times_s):
-        c_plus = paper_run.particle_fraction[k][nf - 1]
-        v_plus = paper_run.grain_velocity_m_s[k][nf - 1]
+        c_plus, v_plus = bubble.front_state(paper_run.particle_fraction[k],
+                                            paper_run.grain_velocity_m_s[k], nf, scheme)
         v_bf = np.interp(t, paper_run.time_s, paper_run.front_velocity_m_s)
         # (v⁺ − v_bf) c⁺ = −v_bf c_max
         assert (v_plus - v_bf) * c_plus == pytest.approx(-v_bf * prm.c_max, rel=1e-6)
@@ -89,7 +92,8 @@ def test_static_pressure_matches_the_heat_kernel():
     hist = np.empty((20000, bubble.N_HIST))
     rows, status = bubble.integrate_bubble(c_init, v_init, p_init, nf, dxi, t_end, snaps,
                                            0.0, K, c_max, gamma, p0, eta, 9.81, 2500.0,
-                                           False, True, 0.8, sc, sv, sp, hist)
+                                           False, True, 0.8, bubble.SCHEME_CODES["second_order"],
+                                           sc, sv, sp, hist)
     assert status == 0
     assert np.all(sv == 0.0)
     sigma2 = sigma0 ** 2 + 2.0 * D * t_end
@@ -117,22 +121,53 @@ def test_observed_order_in_time_is_one():
     assert np.all(np.abs(f[0] - f[2]) / np.abs(f[2]) < 1e-3)
 
 
-def test_observed_order_in_space_and_1mm_close_to_2mm():
-    f = [_outputs(run_bubble(BubbleParams(mesh_m=m, **SHORT))) for m in (4e-3, 2e-3, 1e-3)]
+# meshes that divide a 1.0 m + 0.5 m domain (the order test's own, shorter runs)
+ORDER_DOMAIN = dict(domain_length_m=1.5, domain_above_front_m=1.0, **SHORT)
+
+
+@pytest.mark.parametrize("scheme, lo, hi", [("second_order", 1.6, 2.6), ("upwind_cv", 0.8, 1.3)])
+def test_observed_order_in_space(scheme, lo, hi):
+    # 2.5 / 1.25 / 0.625 mm: the default scheme is second order (limited κ = 1/3 faces,
+    # centred p, second-order front); with upwind c and v the error is first order
+    keys = ("distance_m", "pressure_min_final_pa")
+    f = [run_bubble(BubbleParams(mesh_m=m, advection_scheme=scheme, **ORDER_DOMAIN)).summary()
+         for m in (2.5e-3, 1.25e-3, 6.25e-4)]
+    f = np.array([[s[k] for k in keys] for s in f])
     order = np.log2(np.abs(f[0] - f[1]) / np.abs(f[1] - f[2]))
-    # first-order upwind and a first-order front: observed order ≈ 1
-    assert np.all((order > 0.7) & (order < 1.4)), order
-    assert np.all(np.abs(f[1] - f[2]) / np.abs(f[2]) < 0.03)
+    assert np.all((order > lo) & (order < hi)), order
 
 
-def test_paper_run_at_1mm_within_a_few_percent_of_2mm(paper_run):
+@pytest.mark.slow
+def test_mesh_convergence_of_the_amplification():
+    # The paper's run, ΔA_p/Δz at 2 / 1 / 0.5 / 0.25 mm. Only a scheme with upwind c and v
+    # runs at every mesh (the J closure grows short waves as √k, see continuum/bubble.py;
+    # upwind's numerical grain diffusion w dξ/2 keeps the round-off from growing), so it
+    # gives the mesh-converged value: first order, Richardson-extrapolated. Measured
+    # (2026-12): 117.77, 115.28, 114.11, 113.57 Pa/m, order 1.1, limit 113.1 Pa/m.
+    meshes = (2e-3, 1e-3, 5e-4, 2.5e-4)
+    table = np.array([run_bubble(BubbleParams(mesh_m=m, advection_scheme="upwind_cv"))
+                      .amplification_pa_per_m for m in meshes])
+    assert np.all(np.diff(table) < 0.0), table                # monotone approach
+    d1, d2 = table[1] - table[2], table[2] - table[3]
+    order = math.log2(d1 / d2)
+    assert 0.8 < order < 1.4, table
+    converged = table[3] - d2 / (d1 / d2 - 1.0)
+    # the default (second-order) scheme at the paper's 2 mm, and at 1 mm: within 1 %
+    # of the converged value (the requirement is 3 %; measured 0.01 % and 0.2 %)
+    for mesh in (2e-3, 1e-3):
+        amp = run_bubble(BubbleParams(mesh_m=mesh)).amplification_pa_per_m
+        assert amp == pytest.approx(converged, rel=0.01), (mesh, amp, converged)
+    # the former scheme (everything upwind) is ≈ 10 % off at 2 mm: the error this fixes
+    old = run_bubble(BubbleParams(advection_scheme="first_order")).amplification_pa_per_m
+    assert (converged - old) / converged > 0.08
+
+
+def test_paper_run_at_1mm_close_to_2mm(paper_run):
     fine = run_bubble(BubbleParams(mesh_m=1e-3))
     a, b = paper_run.summary(), fine.summary()
     for key in ("distance_m", "front_speed_final_m_s", "pressure_min_final_pa",
-                "velocity_ratio", "deficit_ratio"):
-        assert a[key] == pytest.approx(b[key], rel=0.02), key
-    # ΔA_p/Δz is a slope of a slowly varying amplitude: first-order error ≈ 5 % here
-    assert a["amplification_pa_per_m"] == pytest.approx(b["amplification_pa_per_m"], rel=0.08)
+                "velocity_ratio", "deficit_ratio", "amplification_pa_per_m"):
+        assert a[key] == pytest.approx(b[key], rel=0.005), key
 
 
 def test_results_do_not_depend_on_the_domain_or_the_tail_cutoff(paper_run):
@@ -149,18 +184,45 @@ def test_results_do_not_depend_on_the_domain_or_the_tail_cutoff(paper_run):
             assert s[key] == pytest.approx(ref[key], rel=1e-3), (prm, key)
 
 
+def _run_hard_cut(prm, level):
+    """Run ``prm`` from its initial profiles with the tail cut hard at ``level`` of the
+    peak (c = c_max, v = 0, δp = 0 above the cut): returns the kernel's (rows, status)."""
+    c0, v0, p0 = bubble.initial_profiles(prm)
+    cut = (prm.c_max - c0) < level * prm.deficit_amplitude
+    cut[prm.n_cells_above:] = False
+    c0 = np.where(cut, prm.c_max, c0)
+    v0 = np.where(cut, 0.0, v0)
+    n = prm.n_cells
+    snaps = np.asarray(prm.snapshot_times_s)
+    sc, sv = np.empty((snaps.size, n)), np.empty((snaps.size, n))
+    sp = np.empty((snaps.size, n + 1))
+    hist = np.empty((60_000, bubble.N_HIST))
+    rows, status = bubble.integrate_bubble(
+        c0, v0, p0, prm.n_cells_above, prm.mesh_m, prm.duration_s, snaps, prm.J,
+        prm.permeability_m2, prm.c_max, prm.gamma, prm.p0_pa, prm.air_viscosity_pa_s,
+        prm.gravity_m_s2, prm.grain_density_kg_m3, False, True, prm.safety_factor,
+        bubble.SCHEME_CODES[prm.advection_scheme], sc, sv, sp, hist)
+    return hist[:rows], status
+
+
 def test_a_truncated_tail_is_the_known_trap():
-    # Cutting the 1/cosh tail at 1 % (0.26 m above the front) puts a step in the packing
-    # that the convectively unstable flow carries into the front: the run is no longer
-    # the bubble's (it degenerates when the step arrives, ≈ 22 ms). This is why the
-    # default cut is 1e-7 and the domain is checked to hold it.
-    with pytest.raises(SimulationError, match="degenerate"):
-        run_bubble(BubbleParams(tail_cutoff=1e-2))
+    # Cutting the 1/cosh tail hard at 1 % (0.26 m above the front) puts a step in the
+    # packing; the J closure grows it (short waves fastest) on its way down to the front,
+    # and the run stops being the bubble's: with the second-order scheme the step's
+    # growth overtakes the bubble (deficit > 10 δc) and the run fails before 27 ms (the
+    # former upwind scheme degenerated at 26 ms). This is why the default tail is tapered
+    # smoothly to zero at 1e-7 and the domain is checked to hold it.
+    prm = BubbleParams()
+    hist, status = _run_hard_cut(prm, 1e-2)
+    assert status != bubble._OK
+    assert hist[-1, bubble.H_TIME] < prm.duration_s
+    assert hist[-1, bubble.H_DEFMAX] > 10.0 * prm.deficit_amplitude
     # before the step arrives the run is still the untruncated one
-    early = dict(duration_s=12e-3, snapshot_times_s=(0.0, 12e-3), transient_s=4e-3)
-    a = run_bubble(BubbleParams(tail_cutoff=1e-2, **early)).summary()
-    b = run_bubble(BubbleParams(**early)).summary()
-    assert a["distance_m"] == pytest.approx(b["distance_m"], rel=1e-3)
+    early = BubbleParams(duration_s=12e-3, snapshot_times_s=(0.0, 12e-3), transient_s=4e-3)
+    hist, status = _run_hard_cut(early, 1e-2)
+    assert status == bubble._OK
+    reference = run_bubble(early)
+    assert hist[-1, bubble.H_FRONT_Z] == pytest.approx(reference.front_z_m[-1], rel=1e-3)
 
 
 def test_zero_J_damps(paper_run):
@@ -210,15 +272,15 @@ def test_result_dict_has_the_documented_keys(paper_run):
 
 
 def test_paper_run_regression(paper_run):
-    # stored outputs of the default run (2026-12, this discretisation), at physical
+    # stored outputs of the default run (2026-12, the second-order scheme), at physical
     # tolerance: a change here means the model or a default changed — say so in the log
     s = paper_run.summary()
-    stored = {"amplification_pa_per_m": 101.43, "velocity_ratio": 6.8884,
-              "deficit_ratio": 1.05257, "distance_m": 0.318239,
-              "front_speed_final_m_s": 12.2287, "pressure_min_final_pa": -399.799}
+    stored = {"amplification_pa_per_m": 113.139, "velocity_ratio": 6.9869,
+              "deficit_ratio": 1.08137, "distance_m": 0.316287,
+              "front_speed_final_m_s": 12.0890, "pressure_min_final_pa": -411.399}
     for key, value in stored.items():
         assert s[key] == pytest.approx(value, rel=1e-4), key
-    assert s["n_steps"] == pytest.approx(7280, abs=5)
+    assert s["n_steps"] == pytest.approx(7281, abs=5)
 
 
 def test_amplification_definitions_on_known_curves():

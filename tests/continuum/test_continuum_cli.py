@@ -7,7 +7,7 @@ import sys
 import pytest
 
 from continuum import bubble_cli
-from continuum.params import (AMPLIFICATION_DEFINITIONS, DIFFUSIVITY_MODES,
+from continuum.params import (ADVECTION_SCHEMES, AMPLIFICATION_DEFINITIONS, DIFFUSIVITY_MODES,
                               PRESSURE_AMPLITUDE_RULES, BubbleParams)
 from validation.cli import main
 
@@ -25,7 +25,8 @@ def test_option_table_matches_the_dataclass():
     assert bubble_cli.PARAM_CHOICES == {
         "pressure_amplitude_rule": PRESSURE_AMPLITUDE_RULES,
         "diffusivity_mode": DIFFUSIVITY_MODES,
-        "amplification_definition": AMPLIFICATION_DEFINITIONS}
+        "amplification_definition": AMPLIFICATION_DEFINITIONS,
+        "advection_scheme": ADVECTION_SCHEMES}
 
 
 def test_run_json_holds_every_parameter_and_output(capsys):
