@@ -653,8 +653,10 @@ class BubbleResult:
         [v⁺ − (K/η_a)(∂p/∂ξ|₊ − ∂p/∂ξ|₋)]/v⁺ (row 0: the initial profile, before the
         front node is first set).
     amplification_pa_per_m : ΔA_p/Δz under ``params.amplification_definition``.
-    velocity_ratio, pressure_ratio, deficit_ratio : max over the run / initial value of
-        max v, max −δp and max (c_max − c).
+    velocity_ratio, pressure_ratio, deficit_ratio : max over t ≥ ``params.transient_s``
+        / initial value of max v, |A_p| = max −δp and max (c_max − c) (< 1: damped).
+    velocity_ratio_final, pressure_ratio_final, deficit_ratio_final : the same at the
+        end of the run / initial value.
     distance_m : distance the front rose, m. wall_time_s : kernel wall time, s (first
         call: includes JIT compilation or cache loading; in a batch: the batch's wall
         time divided by the number of runs).
@@ -681,6 +683,9 @@ class BubbleResult:
     velocity_ratio: float
     pressure_ratio: float
     deficit_ratio: float
+    velocity_ratio_final: float
+    pressure_ratio_final: float
+    deficit_ratio_final: float
     distance_m: float
     wall_time_s: float
 
@@ -696,6 +701,13 @@ class BubbleResult:
         at_cut = float(np.interp(self.params.transient_s, self.time_s, amp))
         return float(amp[-1] / at_cut)
 
+    def _distance_of_max(self, series) -> float:
+        """Distance risen (m) when ``series`` reaches its largest value after the transient
+        (the last state's distance when it is still growing at the end)."""
+        late = self.time_s >= self.params.transient_s
+        k = int(np.argmax(np.where(late, series, -np.inf)))
+        return float(-self.front_z_m[k])
+
     def summary(self) -> dict:
         """The scalar outputs (documented keys, see bubble_cli.py)."""
         n_steps = int(self.time_s.size - 1)
@@ -705,6 +717,12 @@ class BubbleResult:
             "velocity_ratio": self.velocity_ratio,
             "pressure_ratio": self.pressure_ratio,
             "deficit_ratio": self.deficit_ratio,
+            "velocity_ratio_final": self.velocity_ratio_final,
+            "pressure_ratio_final": self.pressure_ratio_final,
+            "deficit_ratio_final": self.deficit_ratio_final,
+            "velocity_max_distance_m": self._distance_of_max(self.velocity_max_m_s),
+            "pressure_max_distance_m": self._distance_of_max(-self.pressure_min_pa),
+            "deficit_max_distance_m": self._distance_of_max(self.deficit_max),
             "distance_m": self.distance_m,
             "front_speed_initial_m_s": float(abs(self.front_velocity_m_s[0])),
             "front_speed_final_m_s": float(abs(self.front_velocity_m_s[-1])),
@@ -785,6 +803,7 @@ def _finish(params, hist, rows, snap_c, snap_v, snap_p, wall):
     zf = h[:, H_FRONT_Z]
     snap_t = np.asarray(params.snapshot_times_s)
     amp = -h[:, H_PMIN]
+    late = t >= params.transient_s
     ampl = amplification(t, -zf, amp, params.transient_s, params.amplification_definition,
                          params.slope_window_m)
     return BubbleResult(
@@ -796,9 +815,12 @@ def _finish(params, hist, rows, snap_c, snap_v, snap_p, wall):
         deficit_max=h[:, H_DEFMAX].copy(), deficit_integral_m=h[:, H_DEFICIT].copy(),
         jump_residual_rel=h[:, H_JUMP].copy(), dt_s=h[:, H_DT].copy(),
         amplification_pa_per_m=ampl,
-        velocity_ratio=float(np.max(h[:, H_VMAX]) / h[0, H_VMAX]),
-        pressure_ratio=float(np.max(amp) / amp[0]),
-        deficit_ratio=float(np.max(h[:, H_DEFMAX]) / h[0, H_DEFMAX]),
+        velocity_ratio=float(np.max(h[late, H_VMAX]) / h[0, H_VMAX]),
+        pressure_ratio=float(np.max(amp[late]) / amp[0]),
+        deficit_ratio=float(np.max(h[late, H_DEFMAX]) / h[0, H_DEFMAX]),
+        velocity_ratio_final=float(h[-1, H_VMAX] / h[0, H_VMAX]),
+        pressure_ratio_final=float(amp[-1] / amp[0]),
+        deficit_ratio_final=float(h[-1, H_DEFMAX] / h[0, H_DEFMAX]),
         distance_m=float(-zf[-1]), wall_time_s=wall)
 
 

@@ -25,9 +25,17 @@ key                                        meaning (SI units; z down, v down pos
                                            ``initial_pressure_amplitude_pa`` (|δp| at t=0)
 ``summary.amplification_pa_per_m``         ΔA_p/Δz: growth of |A_p| per metre risen,
                                            after ``transient_s`` (> 0 amplifies)
-``summary.velocity_ratio``                 max over the run of max v / initial max v
-``summary.pressure_ratio``                 max over the run of |A_p| / initial |A_p|
-``summary.deficit_ratio``                  max of max(c_max − c) / initial
+``summary.velocity_ratio``                 max over t ≥ transient_s of max v / initial
+                                           max v (< 1: damped)
+``summary.pressure_ratio``                 the same for |A_p| = −min δp
+``summary.deficit_ratio``                  the same for max(c_max − c)
+``summary.velocity_ratio_final``,          the same three at the end of the run /
+``pressure_ratio_final``,                  initial value
+``deficit_ratio_final``
+``summary.velocity_max_distance_m``,       distance risen when max v, |A_p| and
+``pressure_max_distance_m``,               max(c_max − c) reach their largest value
+``deficit_max_distance_m``                 after transient_s (= distance_m: still
+                                           growing at the end)
 ``summary.pressure_growth_after_transient`` |A_p|(end) / |A_p|(transient_s)
 ``summary.distance_m``                     distance the blockage front rose, m
 ``summary.front_speed_initial_m_s``        |v_bf| at t = 0
@@ -247,8 +255,10 @@ def _handle_run(args) -> int:
               f"{'undefined' if amp is None else f'{amp:.4g} Pa/m'}, |v_bf| "
               f"{s['front_speed_initial_m_s']:.3g} → {s['front_speed_final_m_s']:.3g} m/s, "
               f"front rose {s['distance_m']:.4g} m, A_p {s['pressure_min_initial_pa']:.4g} → "
-              f"{s['pressure_min_final_pa']:.4g} Pa; max/initial: v {s['velocity_ratio']:.3g}, "
-              f"|δp| {s['pressure_ratio']:.3g}, c_max−c {s['deficit_ratio']:.3g} "
+              f"{s['pressure_min_final_pa']:.4g} Pa; max after transient/initial (final/"
+              f"initial): v {s['velocity_ratio']:.3g} ({s['velocity_ratio_final']:.3g}), "
+              f"|δp| {s['pressure_ratio']:.3g} ({s['pressure_ratio_final']:.3g}), c_max−c "
+              f"{s['deficit_ratio']:.3g} ({s['deficit_ratio_final']:.3g}) "
               f"({s['n_steps']} steps, {s['wall_time_s'] * 1e3:.0f} ms)")
         if args.out:
             print(f"wrote {len(out['files'])} files to {Path(args.out).resolve()}:")

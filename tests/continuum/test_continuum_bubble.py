@@ -228,7 +228,11 @@ def test_a_truncated_tail_is_the_known_trap():
 def test_zero_J_damps(paper_run):
     s = run_bubble(BubbleParams(J=0.0)).summary()
     assert s["amplification_pa_per_m"] < 0.0
-    assert s["velocity_ratio"] == pytest.approx(1.0, abs=1e-6)   # nothing accelerates
+    # nothing accelerates: max v never exceeds its start, and falls as the front eats
+    # the peak
+    s_run = run_bubble(BubbleParams(J=0.0))
+    assert np.max(s_run.velocity_max_m_s) <= s_run.velocity_max_m_s[0] * (1.0 + 1e-9)
+    assert s["velocity_ratio"] < 1.0 and s["velocity_ratio_final"] < 1.0
     assert paper_run.summary()["amplification_pa_per_m"] > 0.0     # J = 450 amplifies
 
 
@@ -299,3 +303,20 @@ def test_amplification_definitions_on_known_curves():
     assert bubble.amplification(t, s, bumped, 9e-3, "fit", 0.01) == pytest.approx(50.0)
     # a front that hardly moves after the cut: undefined, not a number
     assert math.isnan(bubble.amplification(t, 1e-3 * s, rising, 9e-3, "fit", 0.01))
+
+
+def test_amplitude_ratios_can_show_damping(paper_run):
+    # max after the transient / initial and final / initial (t = 0 no longer counts, so a
+    # depression that shrinks reads < 1): at the defaults |A_p| falls from the initial
+    # 600 Pa (the paper's amplitude, not a state of the model) to ≈ 410 Pa
+    s = paper_run.summary()
+    assert s["pressure_ratio_final"] == pytest.approx(
+        s["pressure_min_final_pa"] / s["pressure_min_initial_pa"], rel=1e-12)
+    assert s["pressure_ratio_final"] <= s["pressure_ratio"] < 1.0
+    late = paper_run.time_s >= paper_run.params.transient_s
+    assert s["velocity_ratio"] == pytest.approx(
+        np.max(paper_run.velocity_max_m_s[late]) / paper_run.velocity_max_m_s[0], rel=1e-12)
+    assert s["velocity_ratio"] > 1.0                   # the grains do accelerate
+    # where the maxima are reached lies within the distance travelled
+    for key in ("velocity_max_distance_m", "pressure_max_distance_m", "deficit_max_distance_m"):
+        assert 0.0 < s[key] <= s["distance_m"] + 1e-12, key
