@@ -11,6 +11,7 @@ import importlib
 GROUP_MODULES = (
     "continuum.bubble_cli",
     "continuum.tube_cli",
+    "continuum.reproduce_cli",
 )
 
 

@@ -93,7 +93,7 @@ from continuum import relations
 from continuum.validate import (ParameterError, require_choice, require_positive,
                                 require_range)
 
-__all__ = ["BubbleParams", "PRESSURE_AMPLITUDE_RULES", "DIFFUSIVITY_MODES",
+__all__ = ["BubbleParams", "PRESETS", "DEFAULT_PRESET", "PRESSURE_AMPLITUDE_RULES", "DIFFUSIVITY_MODES",
            "AMPLIFICATION_DEFINITIONS", "ADVECTION_SCHEMES", "DEFAULT_SNAPSHOT_TIMES_S"]
 
 PRESSURE_AMPLITUDE_RULES = ("consistent", "paper", "given")
@@ -301,3 +301,28 @@ class BubbleParams:
     def field_names(cls) -> tuple:
         """Names of all fields, in declaration order."""
         return tuple(f.name for f in dataclasses.fields(cls))
+
+
+# Named sets of the open choices (BubbleParams fields; the rest stay at their defaults).
+# "physical": the defaults above, each chosen a priori from the physics (module docstring).
+# "paper": the best fit of the open choices to the paper's reported numbers
+# (``granpipe continuum calibrate``; continuum/calibrate.py documents the procedure and
+# README the fit). Presets change only choices the paper leaves open.
+PRESETS = {
+    "physical": {},
+    "paper": {
+        "profile_width_m": 0.08,           # W: FWHM 0.21 m
+        "velocity_width_m": 0.08,          # the same shape for v (the paper gives one)
+        "profile_centre_m": 0.04,          # W/2 above the front: c⁺, v⁺ below the peaks
+        "pressure_below_width_m": 0.04,    # W/2 ("faster decay below")
+        "pressure_amplitude_rule": "consistent",
+        "diffusivity_mode": "constant",
+        "transient_s": 13.5e-3,            # "short transient": half the run (sensitivity
+        "amplification_definition": "fit",  # in README: the J zero moves 78 → 42 for 3 → 13.5 ms)
+    },
+}
+# BubbleParams() is the "physical" set: each choice argued a priori, the paper's 1.4 m
+# domain (W = 0.08 m needs 1.9 m: +35 % per run) and every regression value of the tests.
+# The "paper" set is a fit to a reading of the paper's text that no set meets in full;
+# `granpipe continuum reproduce` and `calibrate` use it, `run` / `sweep` take --preset.
+DEFAULT_PRESET = "physical"
