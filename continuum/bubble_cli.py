@@ -176,6 +176,9 @@ PARAM_CHOICES = {
 
 
 def _add_param_options(parser, skip=()):
+    parser.add_argument("--preset", default="physical", metavar="NAME",
+                        help="open-choice preset under the options below: physical (the "
+                             "defaults) or paper (the fit of `continuum calibrate`)")
     group = parser.add_argument_group("model parameters (defaults: the paper's run; "
                                       "continuum/params.py says why)")
     for name, kind, default, text in PARAM_OPTIONS:
@@ -197,7 +200,7 @@ def _add_param_options(parser, skip=()):
 
 
 def _params_from_args(args, **overrides):
-    from continuum.params import BubbleParams
+    from continuum.params import DEFAULT_PRESET, BubbleParams
 
     values = {}
     for name, _kind, _default, _text in PARAM_OPTIONS:
@@ -205,7 +208,15 @@ def _params_from_args(args, **overrides):
         if val is not None:
             values[name] = val
     values.update(overrides)
-    return BubbleParams(**values)
+    preset = getattr(args, "preset", DEFAULT_PRESET)
+    if preset == DEFAULT_PRESET:
+        return BubbleParams(**values)
+    from continuum.reproduce import preset_params   # sizes the domain to the preset's widths
+
+    domain = {k: values.pop(k) for k in ("domain_length_m", "domain_above_front_m")
+              if k in values}
+    prm = preset_params(preset, **values)
+    return prm.replace(**domain) if domain else prm
 
 
 def _clean(obj):

@@ -89,3 +89,19 @@ def test_help(argv, capsys):
         main(argv)
     assert info.value.code == 0
     assert "--profile-width-m" in capsys.readouterr().out
+
+
+def test_run_takes_a_preset_and_options_override_it(capsys):
+    status = main(["continuum", "run", "--json", "--preset", "paper", "--transient-s", "0.004"]
+                  + SHORT[:4])
+    assert status == 0
+    params = json.loads(capsys.readouterr().out)["params"]
+    assert params["profile_width_m"] == 0.08 and params["profile_centre_m"] == 0.04
+    assert params["transient_s"] == 0.004                      # the option wins
+    assert params["domain_above_front_m"] == pytest.approx(1.5)  # sized to the wider taper
+
+
+def test_bad_preset_is_one_line(capsys):
+    assert main(["continuum", "sweep", "--preset", "nope", "--J", "0,1"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "'preset' = 'nope'" in err[0]
