@@ -152,6 +152,8 @@ class Experiment:
             "cmax_change_carman_kozeny": float((a_ck[1] - a_ck[0]) / abs(a_ck[0])),
             "cmax_amplification_fixed_K_pa_per_m": a_fixed,
             "cmax_amplification_carman_kozeny_pa_per_m": a_ck,
+            "j_values": list(self.j_values),
+            "k_values_m2": list(self.k_values_m2),
             "j_amplification_pa_per_m": aj.tolist(),
             "k_amplification_pa_per_m": ak.tolist(),
             "j_front_speed_m_s": vj.tolist(),
@@ -305,7 +307,10 @@ def comparison_table(metrics: dict, unreachable=None) -> list:
             model = f"{value:.4g} Pa/m"
         elif key in ("J_rises",):
             ok = bool(value)
-            model = "yes" if ok else "no"
+            aj = metrics["j_amplification_pa_per_m"]
+            k = int(np.argmax(aj))
+            model = ("yes" if ok else f"no: peaks at J = {metrics['j_values'][k]:g} "
+                     f"({aj[k]:.0f} Pa/m), {aj[-1]:.0f} at J = {metrics['j_values'][-1]:g}")
         elif key == "front_speed_J":
             ok = bool(value) and metrics["front_speed_J_min_m_s"] > 0.0
             model = (f"{'monotone' if value else 'not monotone'}, min "
