@@ -9,7 +9,10 @@ and ``--K`` it runs the paper's two sweeps (J 0…500 ×11 at K = 20e-12, K 0.5�
 at J = 450) for c_max = 0.63 and 0.61. With ``--out DIR`` it writes ``bubble_sweep.json``
 and ``bubble_sweep_J`` / ``bubble_sweep_K`` figures (PNG + CSV).
 
-Every field of :class:`continuum.params.BubbleParams` is an option of both commands
+``--preset physical|paper`` picks the set of open choices the options start from
+(continuum.params.PRESETS; ``physical`` = the BubbleParams defaults; ``paper`` = the fit of
+``granpipe continuum calibrate``, domain sized to its widths). Every field of
+:class:`continuum.params.BubbleParams` is an option of both commands
 (``--J``, ``--K`` for ``permeability_m2``, ``--c-max``, and ``--<field-name>`` with dashes
 for the others, e.g. ``--profile-width-m 0.03``, ``--diffusion-in-flowing-region false``,
 ``--snapshot-times-s 0,0.01,0.02``). ``--json`` prints ONE JSON object on stdout (progress
