@@ -34,9 +34,10 @@ time, as the paper. c and v: conservative fluxes F = c w and w²/2 (the latter i
 upwind v ∂v/∂z of the paper) at the faces, with the face values taken from the upwind side
 (w > 0: the cell above; the top ghost cell is c_max, v = 0). ``advection_scheme``:
 
-- ``"second_order"`` (default): face values from a limited κ = 1/3 reconstruction of the
-  upwind cell, q_f = q_i + ½ s_i, s_i = Koren-limited (q_i − q_{i−1} + 2(q_{i+1} − q_i))/3
-  (third-order fluxes in smooth monotone regions, TVD, so c never exceeds c_max); the
+- ``"second_order"`` (default): face values from a κ = 1/3 reconstruction of the upwind
+  cell, q_f = q_i + ½ s_i, s_i = (q_i − q_{i−1} + 2(q_{i+1} − q_i))/3 (third-order fluxes),
+  Koren-limited for c (TVD, so c never exceeds c_max) and unlimited for v (no bound to
+  keep; 4 % cheaper, ΔA_p/Δz changes by 1e-4); the
   front face extrapolated from the last two cells, 1.5 q_{nf−1} − 0.5 q_{nf−2}; p advected
   with the centred difference w (p_{j+1} − p_{j−1})/(2 dξ). Observed order 2.
 - ``"upwind_cv"``: first-order upwind c and v (last cell at the front), centred p.
@@ -229,8 +230,8 @@ def euler_step(c, v, p, v_bf, nf, dxi, dt, J, k_over_eta, c_max, gamma, p_amb, g
     nf : front node (cells 0…nf−1 above). dxi, dt : mesh (m) and step (s).
     J, k_over_eta (K/η_a, m²/(Pa s)), c_max, gamma, p_amb (Pa), g, rho : physics.
     diff_const : D (m²/s) when not ``local_diffusivity``.
-    scheme : a value of SCHEME_CODES (bit mask: _C_HI, _V_HI limited κ = 1/3 upwind-biased
-        faces of c, v, else upwind; _P_CENTRED centred advection of p, else upwind).
+    scheme : a value of SCHEME_CODES (bit mask: _C_HI, _V_HI κ = 1/3 upwind-biased faces of
+        c (Koren-limited) and v, else upwind; _P_CENTRED centred advection of p, else upwind).
     flux_c, flux_v : (n+1,) scratch for the face fluxes c w and w²/2.
     c_new, v_new, p_new : outputs (cells below the front are left as they are; nodes 0
         and n keep p₀; the front node is set from the air jump condition).
@@ -260,7 +261,7 @@ def euler_step(c, v, p, v_bf, nf, dxi, dt, J, k_over_eta, c_max, gamma, p_amb, g
     if scheme & (_C_HI | _V_HI):
         # face 1: the upwind cell 0 has the static ghost cell above it
         cf = c[0] + 0.5 * _koren_slope(c[0] - c_max, c[1] - c[0])
-        wf = v[0] + 0.5 * _koren_slope(v[0], v[1] - v[0]) - v_bf
+        wf = v[0] + (1.0 / 6.0) * (v[0] + 2.0 * (v[1] - v[0])) - v_bf
         flux_c[1] = cf * wf
         flux_v[1] = 0.5 * wf * wf
         # faces 2…nf−1, indexed from the cell two above (numba's negative-index check on
@@ -269,7 +270,7 @@ def euler_step(c, v, p, v_bf, nf, dxi, dt, J, k_over_eta, c_max, gamma, p_amb, g
             c0, c1, c2 = c[i], c[i + 1], c[i + 2]
             v0, v1, v2 = v[i], v[i + 1], v[i + 2]
             cf = c1 + 0.5 * _koren_slope(c1 - c0, c2 - c1)
-            wf = v1 + 0.5 * _koren_slope(v1 - v0, v2 - v1) - v_bf
+            wf = v1 + (1.0 / 6.0) * (v1 - v0 + 2.0 * (v2 - v1)) - v_bf   # v: unlimited
             flux_c[i + 2] = cf * wf
             flux_v[i + 2] = 0.5 * wf * wf
     else:
@@ -288,14 +289,15 @@ def euler_step(c, v, p, v_bf, nf, dxi, dt, J, k_over_eta, c_max, gamma, p_amb, g
     # ---- pressure above the front, nodes 1…nf−1: all terms of eq. 4
     p_new[0] = p[0]
     p_new[n] = p[n]
-    upwind = (scheme & _P_CENTRED) == 0
+    # advection w ∂p/∂ξ ≈ α⁺ (p_j − p_{j−1}) + α⁻ (p_{j+1} − p_j): upwind α± = max/min(w, 0),
+    # centred α± = w/2; blended by a loop-invariant 0/1 weight (branch-free: vectorises)
+    up = 0.0 if scheme & _P_CENTRED else 1.0
     for j in range(1, nf):
         c_node = 0.5 * (c[j - 1] + c[j])
         w = 0.5 * (v[j - 1] + v[j]) - v_bf
-        if upwind:
-            advection = max(w, 0.0) * (p[j] - p[j - 1]) + min(w, 0.0) * (p[j + 1] - p[j])
-        else:
-            advection = 0.5 * w * (p[j + 1] - p[j - 1])
+        half = (1.0 - up) * 0.5 * w
+        advection = ((up * max(w, 0.0) + half) * (p[j] - p[j - 1])
+                     + (up * min(w, 0.0) + half) * (p[j + 1] - p[j]))
         if local_diffusivity:
             diff = gamma * p[j] * k_over_eta / (1.0 - c_node)
         else:
@@ -316,12 +318,12 @@ def euler_step(c, v, p, v_bf, nf, dxi, dt, J, k_over_eta, c_max, gamma, p_amb, g
     # advected at w = −v_bf > 0 and diffusing
     w_static = -v_bf
     d_factor = gamma * k_over_eta / (1.0 - c_max)
+    a_back = w_static * (0.5 + 0.5 * up)          # weights of p_j − p_{j−1}, p_{j+1} − p_j
+    a_fwd = w_static * 0.5 * (1.0 - up)
+    loc = 1.0 if local_diffusivity else 0.0
     for j in range(nf + 1, n):
-        if upwind:
-            advection = w_static * (p[j] - p[j - 1])
-        else:
-            advection = 0.5 * w_static * (p[j + 1] - p[j - 1])
-        diff = d_factor * p[j] if local_diffusivity else diff_const
+        advection = a_back * (p[j] - p[j - 1]) + a_fwd * (p[j + 1] - p[j])
+        diff = loc * d_factor * p[j] + (1.0 - loc) * diff_const
         p_new[j] = p[j] + dt * (-advection * inv_dx
                                 + diff * (p[j + 1] - 2.0 * p[j] + p[j - 1]) * inv_dx2)
     # ---- front node: air jump condition with the new neighbours and the new v⁺

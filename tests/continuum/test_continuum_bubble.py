@@ -279,9 +279,9 @@ def test_paper_run_regression(paper_run):
     # stored outputs of the default run (2026-12, the second-order scheme), at physical
     # tolerance: a change here means the model or a default changed — say so in the log
     s = paper_run.summary()
-    stored = {"amplification_pa_per_m": 113.139, "velocity_ratio": 6.9869,
-              "deficit_ratio": 1.08137, "distance_m": 0.316287,
-              "front_speed_final_m_s": 12.0890, "pressure_min_final_pa": -411.399}
+    stored = {"amplification_pa_per_m": 113.127, "velocity_ratio": 6.98483,
+              "deficit_ratio": 1.08139, "distance_m": 0.316287,
+              "front_speed_final_m_s": 12.0889, "pressure_min_final_pa": -411.397}
     for key, value in stored.items():
         assert s[key] == pytest.approx(value, rel=1e-4), key
     assert s["n_steps"] == pytest.approx(7281, abs=5)
