@@ -319,7 +319,6 @@ def comparison_table(metrics: dict, unreachable=None) -> list:
             ok = value <= 0.5
             model = (f"{value:.3g} g (mean growth of max v; J·max(c_max − c) = "
                      f"{metrics['closure_gravity_J500_over_g']:.3g})")
-            rel = value / paper_value - 1.0
         elif key in ("front_speed_constant", "front_speed_K"):
             ok = value <= tol
             model = f"spread {100 * value:.1f} %"

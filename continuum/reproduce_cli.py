@@ -81,7 +81,7 @@ def _handle_reproduce(args) -> int:
 def _notes(exp) -> list:
     prm = exp.params
     return [
-        f"Scheme: {prm.advection_scheme} (limited κ = 1/3 faces for c and v, centred p, a "
+        f"Scheme: {prm.advection_scheme} (κ = 1/3 faces for c (Koren-limited) and v, centred p, a "
         "second-order front); at the paper's 2 mm its ΔA_p/Δz is within 0.1 % of the "
         "mesh-converged value (tests/continuum/test_continuum_bubble.py holds the "
         "2/1/0.5/0.25 mm table). The J closure is ill-posed at short wavelengths (growth "
