@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from continuum import bubble
-from continuum.bubble import SimulationError, run_bubble, run_bubble_batch
+from continuum.bubble import run_bubble, run_bubble_batch
 from continuum.params import BubbleParams
 from continuum.validate import ParameterError
 

@@ -5,7 +5,6 @@ import math
 import numpy as np
 import pytest
 
-from continuum import relations
 from continuum.calibrate import TARGETS, calibrate, choices_to_params, cost
 from continuum.params import PRESETS, BubbleParams
 from continuum.reproduce import (ROWS, UNREACHABLE, comparison_table, preset_params,
