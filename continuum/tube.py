@@ -35,7 +35,8 @@ faces (face 0 = hopper/tube junction, face N = constriction). Per step:
    two neighbouring cells, ∂p/∂z centred; then the jamming rule.
 2. grain fluxes G = c_upwind v, cut by the jamming limiter (a sweep from the bottom up),
    c updated conservatively.
-3. air carried with the grains A = m_upwind v (the (1 − c) v part of q_a), explicit.
+3. air carried with the grains A = (m/c)_face G (the (1 − c) v part of q_a), explicit; the
+   face value from the upwind cell with a Koren-limited slope (second order, bounded).
 4. Darcy permeation, linearly implicit (one Newton step of backward Euler: the face fluxes use
    p* + (∂p/∂m) δm, solved as a tridiagonal system), then applied as conservative face fluxes,
    so pressure diffusion does not limit the step.
@@ -462,6 +463,35 @@ def _permeability(c, k_const, k_scale, d):
 
 
 @njit(cache=True)
+def _air_per_grain_face(m, c, f, downward, mu_hopper):
+    """Air mass per grain volume m/c on inner face f (between cells f−1 and f), kg/m³.
+
+    Upwind cell with a Koren-limited slope (κ = 1/3 where smooth, TVD: bounded by its
+    neighbours, so m stays positive), as the bubble model's second-order scheme does
+    (continuum/bubble.py); first-order upwind next to the bottom end or an empty cell. The
+    hopper above face 0 holds ``mu_hopper``. First-order upwind here added a numerical
+    diffusion v dz/2 to the air carried with the grains (issue 14).
+    """
+    n = c.shape[0]
+    if downward:
+        up, far, down = f - 1, f - 2, f
+    else:
+        up, far, down = f, f + 1, f - 1
+    if c[up] <= 0.0:
+        return 0.0
+    mu_up = m[up] / c[up]
+    if far >= n or c[down] <= 0.0 or (far >= 0 and c[far] <= 0.0):
+        return mu_up
+    mu_far = mu_hopper if far < 0 else m[far] / c[far]
+    d_up = mu_up - mu_far
+    d_down = m[down] / c[down] - mu_up
+    a = 2.0 * d_up
+    b = (d_up + 2.0 * d_down) * (1.0 / 3.0)
+    e = 2.0 * d_down
+    return mu_up + 0.5 * (max(0.0, min(min(a, b), e)) + min(0.0, max(max(a, b), e)))
+
+
+@njit(cache=True)
 def outlet_air_flux(q_b, c_max, alpha, rho, g, p0, rho_a0, gamma, ell_o, phi,
                     c_b, m_b, g_in, a_in, r):
     """Superficial grain flux through the orifice with the air ("ticking hourglass") law, m/s.
@@ -736,13 +766,11 @@ def advance_tube(c, m, p, v, t, t_end,
                     gf = cap if cap < 0.0 else 0.0
                     vn[f] = gf / c[f] if c[f] > 0.0 else 0.0
             G[f] = gf
-        # ---- air carried with the grains: A = (m/c)_upwind G ----------------------------
-        A[0] = G[0] * rho_h * (1.0 - c_max) / c_max
+        # ---- air carried with the grains: A = (m/c)_face G --------------------------------
+        mu_h = rho_h * (1.0 - c_max) / c_max
+        A[0] = G[0] * mu_h
         for f in range(1, n):
-            if G[f] >= 0.0:
-                A[f] = G[f] * m[f - 1] / c[f - 1] if c[f - 1] > 0.0 else 0.0
-            else:
-                A[f] = G[f] * m[f] / c[f] if c[f] > 0.0 else 0.0
+            A[f] = G[f] * _air_per_grain_face(m, c, f, G[f] >= 0.0, mu_h)
         A[n] = G[n] * m[n - 1] / c[n - 1] if c[n - 1] > 0.0 else 0.0
         for i in range(n):
             c[i] += r * (G[i] - G[i + 1])
