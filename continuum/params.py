@@ -25,7 +25,8 @@ Open choices and why their defaults were chosen
 ``pressure_below_width_m`` = 0.025 m
     e-folding width of the 1/cosh decay of δp below the front ("faster decay below"); half the
     width above. Pressure diffusion (D ≈ 0.41 m²/s) erases this shape within
-    W²/D ≈ 1.5 ms, inside the transient that ``transient_s`` cuts.
+    W²/D ≈ 1.5 ms, inside the transient that ``transient_s`` cuts; it still moves the K at
+    which ΔA_p/Δz vanishes by ±15 % between W/4 and W (README, sensitivity of the fit).
 ``pressure_amplitude_rule`` = "consistent"
     how δp is tied to δc above the front, pointwise: ``"consistent"`` δp = −γp₀/(c(1−c))·δc
     (the slope SPEC §4.6 derives from conserving the air carried by the grains; at
@@ -51,7 +52,9 @@ Open choices and why their defaults were chosen
     accelerates the grains from 3e-3 to ≈ 0.02 m/s while diffusion drains the initial
     600 Pa to ≈ 370 Pa, after which |A_p| relaxes towards ≈ 400 Pa (J = 450). Over the
     default sweeps the minimum of |A_p| (the end of the transient) falls between 3 and
-    15 ms; at 9 ms the 1 mm and 2 mm meshes agree on ΔA_p/Δz to ≈ 5 %.
+    15 ms; at 9 ms the 1 mm and 2 mm meshes agree on ΔA_p/Δz to 0.2 % (second-order
+    scheme). The ``paper`` preset cuts at 13.5 ms (the fit; the J zero moves 79 → 42 as the
+    cut goes 3 → 13.5 ms).
 ``amplification_definition`` = "fit"
     ``"fit"``: least-squares slope of |A_p| against distance travelled after the transient
     (robust; one number per run); ``"max_slope"``: the signed local slope of largest
