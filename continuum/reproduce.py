@@ -212,9 +212,9 @@ def run_experiment(params: BubbleParams | None = None, j_values=J_VALUES,
 # The comparison table
 # ---------------------------------------------------------------------------------------
 # (key, result, paper text, paper value, model metric, tolerance, why that tolerance).
-# value and metric: numbers compared by relative difference |model/paper − 1| ≤ tol;
-# "sign"/"bool" rows are pass/fail. Unreachable rows carry their reason (filled in
-# comparison_table when the measured model shows it).
+# Numeric rows compare by relative difference |model/paper − 1| ≤ tol; the others are a
+# stated rule (sign, monotone, bound), applied in comparison_table. A missed row is
+# "unreachable" when UNREACHABLE (below) gives the reason no open choice meets it.
 ROWS = (
     ("front_speed", "lower-front speed |v_bf|", "≈ 12.5 m/s", 12.5, "front_speed_mean_m_s",
      0.10, "the paper's '≈' of a speed read off its front position: ±10 %"),
