@@ -325,7 +325,7 @@ PRESETS = {
     },
 }
 # BubbleParams() is the "physical" set: each choice argued a priori, the paper's 1.4 m
-# domain (W = 0.08 m needs 1.9 m: +35 % per run) and every regression value of the tests.
+# domain (W = 0.08 m needs 2.0 m: +43 % cells per run) and every regression value of the tests.
 # The "paper" set is a fit to a reading of the paper's text that no set meets in full;
 # `granpipe continuum reproduce` and `calibrate` use it, `run` / `sweep` take --preset.
 DEFAULT_PRESET = "physical"
