@@ -137,6 +137,12 @@ def test_observed_order_in_space(scheme, lo, hi):
     assert np.all((order > lo) & (order < hi)), order
 
 
+def _far_field_deficit(result):
+    """max |c_max − c| more than 0.4 m above the front at the last snapshot."""
+    far = result.xi_cell_m < -0.4
+    return float(np.max(np.abs(result.params.c_max - result.particle_fraction[-1][far])))
+
+
 @pytest.mark.slow
 def test_mesh_convergence_of_the_amplification():
     # The paper's run, ΔA_p/Δz at 2 / 1 / 0.5 / 0.25 mm. Only a scheme with upwind c and v
@@ -145,8 +151,11 @@ def test_mesh_convergence_of_the_amplification():
     # gives the mesh-converged value: first order, Richardson-extrapolated. Measured
     # (2026-12): 117.77, 115.28, 114.11, 113.57 Pa/m, order 1.1, limit 113.1 Pa/m.
     meshes = (2e-3, 1e-3, 5e-4, 2.5e-4)
-    table = np.array([run_bubble(BubbleParams(mesh_m=m, advection_scheme="upwind_cv"))
-                      .amplification_pa_per_m for m in meshes])
+    runs = [run_bubble(BubbleParams(mesh_m=m, advection_scheme="upwind_cv")) for m in meshes]
+    table = np.array([r.amplification_pa_per_m for r in runs])
+    # far above the bubble (> 0.4 m above the front) only the initial tail is left:
+    # sech(0.4/0.05)·1e-3 ≈ 7e-7 — the finest upwind run has grown nothing there
+    assert _far_field_deficit(runs[-1]) < 1e-6
     assert np.all(np.diff(table) < 0.0), table                # monotone approach
     d1, d2 = table[1] - table[2], table[2] - table[3]
     order = math.log2(d1 / d2)
@@ -157,6 +166,11 @@ def test_mesh_convergence_of_the_amplification():
     for mesh in (2e-3, 1e-3):
         amp = run_bubble(BubbleParams(mesh_m=mesh)).amplification_pa_per_m
         assert amp == pytest.approx(converged, rel=0.01), (mesh, amp, converged)
+    # the J closure's short-wave growth (σ² = i k c J g, bubble.py): the second-order
+    # scheme's dissipation ∝ dξ³ no longer holds the round-off at 0.5 mm (measured far-field
+    # deficit 7e-3, ten times the bubble's own), which is why the table uses upwind c, v
+    spoiled = run_bubble(BubbleParams(mesh_m=5e-4))
+    assert _far_field_deficit(spoiled) > 1e-4
     # the former scheme (everything upwind) is ≈ 10 % off at 2 mm: the error this fixes
     old = run_bubble(BubbleParams(advection_scheme="first_order")).amplification_pa_per_m
     assert (converged - old) / converged > 0.08
