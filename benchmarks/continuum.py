@@ -31,16 +31,17 @@ from continuum.bubble import (front_speed, initial_profiles, run_bubble,  # noqa
 from continuum.params import BubbleParams  # noqa: E402
 
 
-def _koren_faces(q, ghost, nf):
-    """Upwind face values q_f of faces 1…nf−1 (limited κ = 1/3), the front face nf
-    extrapolated; face 0 is the ghost. Vectorised twin of bubble._koren_slope."""
+def _koren_faces(q, ghost, nf, limited=True):
+    """Upwind face values q_f of faces 1…nf−1 (κ = 1/3, Koren-limited if ``limited``), the
+    front face nf extrapolated; face 0 is the ghost. Vectorised twin of the kernel's."""
     up = np.concatenate(([ghost], q[:nf - 2]))          # q_{k−2} for faces k = 1…nf−1
     cell = q[:nf - 1]                                     # q_{k−1}
     down = q[1:nf]                                        # q_k
     d_up, d_down = cell - up, down - cell
     mag = np.minimum(np.minimum(2.0 * np.abs(d_up), np.abs(d_up + 2.0 * d_down) / 3.0),
                      2.0 * np.abs(d_down))
-    slope = np.where(d_up * d_down > 0.0, np.sign(d_up) * mag, 0.0)
+    slope = (np.where(d_up * d_down > 0.0, np.sign(d_up) * mag, 0.0) if limited
+             else (d_up + 2.0 * d_down) / 3.0)
     front = 1.5 * q[nf - 1] - 0.5 * q[nf - 2]
     return np.concatenate(([ghost], cell + 0.5 * slope, [front]))
 
@@ -49,12 +50,12 @@ def numpy_step(c, v, p, v_bf, nf, dxi, dt, J, k_over_eta, c_max, gamma, diff_con
     """One explicit Euler step of the bubble model in vectorised numpy (the baseline).
 
     The same discretisation as ``continuum.bubble.euler_step`` with the default
-    ``"second_order"`` scheme, constant D and diffusion everywhere: limited κ = 1/3 face
-    fluxes of c and v above the front, eq. 4 on the nodes with centred advection, the air
+    ``"second_order"`` scheme, constant D and diffusion everywhere: κ = 1/3 face fluxes of
+    c (Koren-limited) and v above the front, eq. 4 on the nodes with centred advection, the air
     jump condition at the front node. Returns new arrays.
     """
     c_f = _koren_faces(c, c_max, nf)
-    w_f = _koren_faces(v, 0.0, nf) - v_bf
+    w_f = _koren_faces(v, 0.0, nf, limited=False) - v_bf
     flux_c = c_f * w_f
     flux_v = 0.5 * w_f * w_f
     c_new = c.copy()
