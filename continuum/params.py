@@ -25,7 +25,8 @@ Open choices and why their defaults were chosen
 ``pressure_below_width_m`` = 0.025 m
     e-folding width of the 1/cosh decay of δp below the front ("faster decay below"); half the
     width above. Pressure diffusion (D ≈ 0.41 m²/s) erases this shape within
-    W²/D ≈ 1.5 ms, inside the transient that ``transient_s`` cuts.
+    W²/D ≈ 1.5 ms, inside the transient that ``transient_s`` cuts; it still moves the K at
+    which ΔA_p/Δz vanishes by ±15 % between W/4 and W (README, sensitivity of the fit).
 ``pressure_amplitude_rule`` = "consistent"
     how δp is tied to δc above the front, pointwise: ``"consistent"`` δp = −γp₀/(c(1−c))·δc
     (the slope SPEC §4.6 derives from conserving the air carried by the grains; at
@@ -51,7 +52,9 @@ Open choices and why their defaults were chosen
     accelerates the grains from 3e-3 to ≈ 0.02 m/s while diffusion drains the initial
     600 Pa to ≈ 370 Pa, after which |A_p| relaxes towards ≈ 400 Pa (J = 450). Over the
     default sweeps the minimum of |A_p| (the end of the transient) falls between 3 and
-    15 ms; at 9 ms the 1 mm and 2 mm meshes agree on ΔA_p/Δz to ≈ 5 %.
+    15 ms; at 9 ms the 1 mm and 2 mm meshes agree on ΔA_p/Δz to 0.2 % (second-order
+    scheme). The ``paper`` preset cuts at 13.5 ms (the fit; the J zero moves 79 → 42 as the
+    cut goes 3 → 13.5 ms).
 ``amplification_definition`` = "fit"
     ``"fit"``: least-squares slope of |A_p| against distance travelled after the transient
     (robust; one number per run); ``"max_slope"``: the signed local slope of largest
@@ -64,11 +67,12 @@ Open choices and why their defaults were chosen
     travel window of the local slopes of ``"max_slope"`` (five meshes: smooths the
     grid-scale jitter of a minimum taken over nodes).
 ``tail_cutoff`` = 1e-7
-    1/cosh values below this fraction of the peak are set to exactly zero, so the top of the
-    domain carries c = c_max, v = 0 and p = p₀ exactly; at W = 0.05 m the cut lies 0.84 m
-    above the front. The front eats ≈ 0.32 m of the initial tail in 27 ms (down to the
-    1e-3 level), so any cutoff ≤ 1e-4 gives the same result; a cutoff of 1e-2 brings the
-    cut edge into the front at ≈ 22 ms and the run degenerates (the known trap).
+    the 1/cosh tails are tapered smoothly (C∞) from 100× this fraction of the peak down to
+    exactly zero at it, so the top of the domain carries c = c_max, v = 0 and p = p₀
+    exactly and the data have no step for the J closure's short-wave growth to amplify
+    (bubble.py); at W = 0.05 m the taper lies 0.61–0.84 m above the front. The front eats
+    ≈ 0.32 m of the initial tail in 27 ms (down to the 1e-3 level), so any cutoff ≤ 1e-6
+    gives the same result; a hard cut at 1e-2 breaks the run (the known trap).
 ``domain_above_front_m`` = 0.9 m
     part of the 1.4 m domain above the initial front: it must hold the tail down to
     ``tail_cutoff`` (checked on construction). The 0.5 m below is ≈ 5 diffusion lengths
@@ -76,6 +80,11 @@ Open choices and why their defaults were chosen
 ``safety_factor`` = 0.8
     fraction of the explicit stability limit used as time step (see bubble.py); halving it
     changes the outputs by < 1e-3 relative.
+``advection_scheme`` = "second_order"
+    numerics, not an open choice of the paper: the default is second order in space (its
+    ΔA_p/Δz at 2 mm equals the mesh-converged value within 0.1 %); ``"upwind_cv"`` and
+    ``"first_order"`` are kept for the convergence study (bubble.py says why only upwind
+    c and v run at meshes below 1 mm).
 """
 from __future__ import annotations
 
@@ -87,12 +96,13 @@ from continuum import relations
 from continuum.validate import (ParameterError, require_choice, require_positive,
                                 require_range)
 
-__all__ = ["BubbleParams", "PRESSURE_AMPLITUDE_RULES", "DIFFUSIVITY_MODES",
-           "AMPLIFICATION_DEFINITIONS", "DEFAULT_SNAPSHOT_TIMES_S"]
+__all__ = ["BubbleParams", "PRESETS", "DEFAULT_PRESET", "PRESSURE_AMPLITUDE_RULES", "DIFFUSIVITY_MODES",
+           "AMPLIFICATION_DEFINITIONS", "ADVECTION_SCHEMES", "DEFAULT_SNAPSHOT_TIMES_S"]
 
 PRESSURE_AMPLITUDE_RULES = ("consistent", "paper", "given")
 DIFFUSIVITY_MODES = ("constant", "local")
 AMPLIFICATION_DEFINITIONS = ("fit", "max_slope", "max_abs_slope", "secant")
+ADVECTION_SCHEMES = ("second_order", "upwind_cv", "first_order")
 DEFAULT_SNAPSHOT_TIMES_S = (0.0, 9e-3, 15e-3, 21e-3, 27e-3)
 
 
@@ -134,6 +144,8 @@ class BubbleParams:
         Definition of ΔA_p/Δz (module docstring).
     safety_factor : float
         Fraction of the explicit stability limit used as time step, (0, 1].
+    advection_scheme : str
+        ``"second_order"`` or ``"first_order"`` (the spatial discretisation; bubble.py).
     gamma, p0_pa, air_viscosity_pa_s, gravity_m_s2, grain_density_kg_m3 : float
         SPEC §3 constants.
     max_steps : int
@@ -163,6 +175,7 @@ class BubbleParams:
     amplification_definition: str = "fit"
     slope_window_m: float = 0.01
     safety_factor: float = 0.8
+    advection_scheme: str = "second_order"
     gamma: float = relations.GAMMA_AIR
     p0_pa: float = relations.P0_PA
     air_viscosity_pa_s: float = relations.AIR_VISCOSITY_PA_S
@@ -226,6 +239,7 @@ class BubbleParams:
                        AMPLIFICATION_DEFINITIONS)
         require_range("slope_window_m", self.slope_window_m, 0.0, 1.0, lo_open=True)
         require_range("safety_factor", self.safety_factor, 0.0, 1.0, lo_open=True)
+        require_choice("advection_scheme", self.advection_scheme, ADVECTION_SCHEMES)
         require_range("gamma", self.gamma, 1.0, 2.0)
         require_range("p0_pa", self.p0_pa, 0.0, 1e8, lo_open=True)
         require_positive("air_viscosity_pa_s", self.air_viscosity_pa_s)
@@ -290,3 +304,28 @@ class BubbleParams:
     def field_names(cls) -> tuple:
         """Names of all fields, in declaration order."""
         return tuple(f.name for f in dataclasses.fields(cls))
+
+
+# Named sets of the open choices (BubbleParams fields; the rest stay at their defaults).
+# "physical": the defaults above, each chosen a priori from the physics (module docstring).
+# "paper": the best fit of the open choices to the paper's reported numbers
+# (``granpipe continuum calibrate``; continuum/calibrate.py documents the procedure and
+# README the fit). Presets change only choices the paper leaves open.
+PRESETS = {
+    "physical": {},
+    "paper": {
+        "profile_width_m": 0.08,           # W: FWHM 0.21 m
+        "velocity_width_m": 0.08,          # the same shape for v (the paper gives one)
+        "profile_centre_m": 0.04,          # W/2 above the front: c⁺, v⁺ below the peaks
+        "pressure_below_width_m": 0.04,    # W/2 ("faster decay below")
+        "pressure_amplitude_rule": "consistent",
+        "diffusivity_mode": "constant",
+        "transient_s": 13.5e-3,            # "short transient": half the run (sensitivity
+        "amplification_definition": "fit",  # in README: the J zero moves 78 → 42 for 3 → 13.5 ms)
+    },
+}
+# BubbleParams() is the "physical" set: each choice argued a priori, the paper's 1.4 m
+# domain (W = 0.08 m needs 2.0 m: +43 % cells per run) and every regression value of the tests.
+# The "paper" set is a fit to a reading of the paper's text that no set meets in full;
+# `granpipe continuum reproduce` and `calibrate` use it, `run` / `sweep` take --preset.
+DEFAULT_PRESET = "physical"
