@@ -38,7 +38,52 @@ def _report(args) -> int:
     return 0
 
 
+def _campaign_closure(batch_dir) -> int:
+    """``granpipe closure BATCH_DIR``: the release-phase J of every finished run, pooled per
+    point of the swept parameters other than the seed, into ``BATCH_DIR/closure.html``."""
+    from pathlib import Path
+
+    from .batch import collect_results
+    from .closure import DEM_RELEASE_SETTINGS
+    from .closure_report import write_campaign_report
+    table = collect_results(batch_dir)
+    done = table[table["status"] == "done"]
+    swept = [c for c in table.columns if "." in c and c != "protocol.seed"]
+    points = {}
+    for _, row in done.iterrows():
+        key = tuple((c, row[c]) for c in swept)
+        points.setdefault(key, []).append(Path(batch_dir) / row["run"])
+    if not points:
+        print(f"granpipe: error: {batch_dir} has no finished run", file=sys.stderr)
+        return 2
+    out = Path(batch_dir) / "closure.html"
+    write_campaign_report([(dict(k), runs) for k, runs in points.items()], out,
+                          DEM_RELEASE_SETTINGS, parameters=swept or None)
+    print(out)
+    return 0
+
+
+def _slab_lines(run_dir) -> list[str]:
+    """The release-phase J of a run that wrote slabs.npz (validation/closure.py)."""
+    from continuum.validate import ParameterError
+    from .closure import DEM_RELEASE_SETTINGS, slab_closure
+    from .slabs import SlabsError
+    try:
+        r = slab_closure(run_dir, DEM_RELEASE_SETTINGS, keep_samples=False)
+    except (ParameterError, SlabsError, ValueError) as err:
+        return [f"J from release phases (slabs): not extracted ({err})"]
+    worst = min(r.dependence, key=lambda d: d.constancy.p_value
+                if d.constancy.p_value == d.constancy.p_value else 1.0)
+    return [f"J from release phases (slabs) = {r.j_closure:.4g}  95% interval "
+            f"[{r.j_ci[0]:.4g}, {r.j_ci[1]:.4g}]  R² linear / monotone = {r.r2:.3f} / "
+            f"{r.r2_isotonic:.3f}  ({r.n_events} events, {r.n_phases} phases); strongest "
+            f"dependence of J: {worst.variable} (χ² p = {worst.constancy.p_value:.2g})"]
+
+
 def _closure(args) -> int:
+    from .batch import is_batch_dir
+    if is_batch_dir(args.run_dir):
+        return _campaign_closure(args.run_dir)
     from .analysis import fronts_and_closure
     from .closure import ClosureSettings
     from .fields import FieldsError
@@ -64,6 +109,10 @@ def _closure(args) -> int:
               f"  R² = {cl['r2']:.3f}  c_max = {cl['c_max']:.4f}  ({cl['n_samples']} samples)")
     else:
         print(f"J: not extracted ({out['closure_error']})")
+    from pathlib import Path
+    if (Path(args.run_dir) / "slabs.npz").exists():
+        for line in _slab_lines(args.run_dir):
+            print(line)
     for kind in ("decompaction", "blockage"):
         for f in out["fronts"][kind]:
             lo, hi = f["speed_ci_m_s"]

@@ -11,6 +11,12 @@ cycle k), each :class:`CycleRow` holds the cycle's first start, the start-to-sta
 the flowing time T_f = t_stop − t_start of every bin the cycle's two fronts both crossed, its
 means over the upper and the lower quarter of those bins, and the two front speeds with
 their intervals. A cycle without a blockage front (the run ended while flowing) has no T_f.
+
+Forced runs (:func:`cycle_rule`): a column held by injection creeps at a few % of its flowing
+speed, which the default front threshold (2 % of the flowing amplitude, just above the
+noise: validation/fronts.py) counts as flow, so the stops of a forced run are missed. Their
+cycles are counted with the threshold at 10 % of the flowing amplitude: a stop is the speed
+falling below a tenth of what the flow reached.
 """
 from __future__ import annotations
 
@@ -19,9 +25,11 @@ import math
 
 import numpy as np
 
-from .fronts import FrontAnalysis
+from .fronts import FrontAnalysis, FrontRule
 
-__all__ = ["CycleRow", "cycle_table", "forcing_period_s"]
+__all__ = ["CycleRow", "cycle_table", "cycle_rule", "forcing_period_s"]
+
+FORCED_THRESHOLD_FRACTION = 0.10
 
 
 @dataclasses.dataclass(frozen=True)
@@ -85,3 +93,10 @@ def forcing_period_s(summary) -> float:
     if params.get("outlet_forcing", "none") == "none" or params.get("outlet_period_s") is None:
         return math.nan
     return float(params["outlet_period_s"])
+
+
+def cycle_rule(summary) -> FrontRule:
+    """The front rule the cycles of a run are counted with (module docstring)."""
+    if math.isfinite(forcing_period_s(summary)):
+        return FrontRule(threshold_fraction=FORCED_THRESHOLD_FRACTION)
+    return FrontRule()

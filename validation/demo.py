@@ -1,35 +1,25 @@
-"""``granpipe demo``: a small coupled section end to end, then its report (SPEC §6, §7).
+"""``granpipe demo``: a forced intermittent section end to end, then its report (SPEC §2, §6).
 
 Pipeline: settle a short section of the 3 mm tube (or reuse the cached packing of the same
 config), keep it plugged for ``static_s`` (the static packing c_max and the noise floor are
-measured there), open the outlet, run with the 1D compressible Darcy air coupled to every
-bead every step (coupling/), then extract the fronts and J (validation/fronts.py,
-closure.py), run the continuum bubble model with the DEM's J, c_max and K
-(continuum_fit.py), and write the HTML + Markdown report in the run directory.
+measured there), open the outlet, and run with the 1D compressible Darcy air coupled to every
+bead every step and carried through the outlet cone to the aperture, where the outlet
+pressure is forced: periodic injection and suction of air close to the constriction, the
+paper's way of triggering intermittency. Then the report: spatio-temporal diagrams, fronts
+and one row per stop/start cycle (validation/cycles.py), δp–δc loops, the J closure both from
+bins and from Lagrangian slabs (validation/closure.py; ``closure.html`` beside the report),
+and the continuum bubble model with the DEM's J.
 
-Built-in default (chosen to finish well inside 10 minutes on 2 cores, cold cache): an 8 mm
-section (≈ 13k beads) with a 30° cone of aperture 1.5 mm; beads softened to E = 1e6 Pa
-(dt ≈ 4 µs; wave speeds scale as √E, so skeleton fronts are ≈ 3× slower than at E = 1e7 and
-are resolved by 20 µs samples), settled to rest. Protocol: plugged 2 ms, open for 20 ms (the
-decompaction front, then the grains accelerating — the phase the J closure describes), then
-an arch closes the aperture (dem/deck.py: the beads in it are arrested) for 25 ms: the
-blockage front. The air has the real Carman–Kozeny permeability (``permeability_scale`` 1).
-
-Why the real permeability and not K/100 (SPEC §7's air-controlled regime): measured on this
-section, at K/100 the air cannot enter fast enough for the column to follow the outlet — the
-column slides down at an air-limited ≈ 3.5 mm/s while the outlet empties the cone
-(q ≈ 9 mm/s), so 15 ms after an arch closes the aperture the column is still sliding into the
-emptied cone and no blockage front reaches the tube bins. At the real K the column follows the
-outlet and the arch sends a blockage front up within ≈ 1 ms; the price is the regime number
-L·v_sound/D ≈ 0.2 (the air drains across the section during a front's transit), so the fronts
-run at the grain skeleton's speed and the report says so.
-
-What it shows (measured 2026-12-14/15, deck version 6): decompaction front 1.46 m/s
-[1.16, 2.67] (the skeleton speed at E = 1e6: SPEC §7's 5.4 m/s at E = 1e7 × √0.1 = 1.7 m/s);
-blockage front 6.0 m/s [5.4, 6.6], faster than the mass-balance shock v⁺c⁺/(c_max − c⁺) =
-3.8 m/s [3.2, 4.6] (an elastic wave runs ahead of the compaction in a soft skeleton); J from
-the accelerating phase ≈ 24 [5, 45] with R² ≈ 0.04 (bin-scale acceleration noise dominates
-the variance; the interval, not R², is what bounds J).
+Built-in default (≤ 10 minutes on 2 cores, cold cache): an 8 mm section (≈ 13k beads) with a
+30° cone of aperture 1.5 mm; beads softened to E = 1e6 Pa (dt ≈ 4 µs) with a weak cohesion
+(sjkr 4e3 J/m³, the humidity knob: dem/config.py) and the real Carman–Kozeny permeability.
+The outlet pressure is a square wave of period 40 ms: −40 Pa (suction) for 20 ms, then
++120 Pa (injection) for 20 ms, five periods. Why these values: +120 Pa over the 9.3 mm air
+column is a gradient that nearly carries the beads' weight (g_eff ≈ 1 m/s²), which stops the
+flow; without cohesion the held column keeps creeping at a few mm/s, and a cohesion of
+1.5e4 J/m³ holds it even under suction. Each suction then restarts the column: a
+decompaction front runs up, the grains flow for T_f, and the next injection sends a blockage
+front up.
 """
 from __future__ import annotations
 
@@ -41,16 +31,18 @@ from pathlib import Path
 __all__ = ["DEMO_CONFIG", "demo_config", "run_demo"]
 
 DEMO_CONFIG = {
-    "material": {"youngs_modulus_pa": 1.0e6, "wall_youngs_modulus_pa": 1.0e6},
+    "material": {"youngs_modulus_pa": 1.0e6, "wall_youngs_modulus_pa": 1.0e6,
+                 "cohesion_bead_j_m3": 4e3, "cohesion_wall_j_m3": 4e3},
     "geometry": {"section_length_m": 8e-3, "aperture_m": 1.5e-3, "headroom_m": 2e-3},
     # Settled to rest like the verify beds (bulk rms < 0.4 mm/s, coupling/verify.py): at the
     # dem default (2 mm/s bulk, 20 mm/s top layer) the top layer still rattles when the outlet
-    # opens, and its creep swamps the decompaction front (measured: 1.3 m/s instead of 17.4 m/s
-    # at L·v_sound/D ≈ 17, SPEC §7's air-controlled ≈ 16 m/s).
-    "protocol": {"fill_fraction": 0.3, "flow_s": 0.02, "blocked_s": 0.025, "static_s": 2e-3,
+    # opens, and its creep swamps the decompaction front.
+    "protocol": {"fill_fraction": 0.3, "flow_s": 0.2, "static_s": 2e-3,
                  "settle_velocity_m_s": 4e-4},
     "output": {"snapshot_interval_s": 0.0},
-    "air": {"sample_interval_s": 2e-5, "permeability_scale": 1.0},
+    "air": {"sample_interval_s": 2e-5, "permeability_scale": 1.0, "column_bottom": "aperture",
+            "outlet_forcing": "square", "outlet_amplitude_pa": 80.0, "outlet_offset_pa": 40.0,
+            "outlet_period_s": 0.04, "outlet_duty": 0.5, "outlet_phase": 0.5},
 }
 
 
@@ -103,8 +95,8 @@ def run_demo(out_dir="runs/demo", use_cache: bool = True, flow_s: float | None =
     cfg = demo_config(flow_s, permeability_scale)
     out_dir = Path(out_dir)
     t0 = time.perf_counter()
-    print(f"[demo] coupled section run in {out_dir} (settle or cached packing → plugged → "
-          f"open → flow → arch closes → blocked)", file=sys.stderr, flush=True)
+    print(f"[demo] forced section run in {out_dir} (settle or cached packing → plugged → "
+          f"open → outlet suction and injection every 40 ms)", file=sys.stderr, flush=True)
     run_section(cfg, out_dir, cache_dir=cache_dir, use_cache=use_cache, progress=_printer())
     print(f"[demo] DEM + air done in {time.perf_counter() - t0:.0f} s; analysing",
           file=sys.stderr, flush=True)
