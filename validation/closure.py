@@ -136,6 +136,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import warnings
 
 import numpy as np
 from numba import njit
@@ -1024,7 +1025,8 @@ def _slab_terms(slabs, settings: ReleaseSettings, window: int | None = None,
     d = np.full(H.shape, np.nan)
     tag_ref = None
     for i, (r0, r1, m0, m1) in enumerate(cycles):
-        with np.errstate(all="ignore"):
+        with warnings.catch_warnings():      # the end slabs have no spacing: all NaN
+            warnings.simplefilter("ignore", RuntimeWarning)
             ref = np.nanmean(H[r0:r1], axis=0)
         if settings.reference == "tag":
             tag_ref = ref if tag_ref is None else tag_ref
