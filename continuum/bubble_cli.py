@@ -9,7 +9,10 @@ and ``--K`` it runs the paper's two sweeps (J 0…500 ×11 at K = 20e-12, K 0.5�
 at J = 450) for c_max = 0.63 and 0.61. With ``--out DIR`` it writes ``bubble_sweep.json``
 and ``bubble_sweep_J`` / ``bubble_sweep_K`` figures (PNG + CSV).
 
-Every field of :class:`continuum.params.BubbleParams` is an option of both commands
+``--preset physical|paper`` picks the set of open choices the options start from
+(continuum.params.PRESETS; ``physical`` = the BubbleParams defaults; ``paper`` = the fit of
+``granpipe continuum calibrate``, domain sized to its widths). Every field of
+:class:`continuum.params.BubbleParams` is an option of both commands
 (``--J``, ``--K`` for ``permeability_m2``, ``--c-max``, and ``--<field-name>`` with dashes
 for the others, e.g. ``--profile-width-m 0.03``, ``--diffusion-in-flowing-region false``,
 ``--snapshot-times-s 0,0.01,0.02``). ``--json`` prints ONE JSON object on stdout (progress
@@ -25,9 +28,17 @@ key                                        meaning (SI units; z down, v down pos
                                            ``initial_pressure_amplitude_pa`` (|δp| at t=0)
 ``summary.amplification_pa_per_m``         ΔA_p/Δz: growth of |A_p| per metre risen,
                                            after ``transient_s`` (> 0 amplifies)
-``summary.velocity_ratio``                 max over the run of max v / initial max v
-``summary.pressure_ratio``                 max over the run of |A_p| / initial |A_p|
-``summary.deficit_ratio``                  max of max(c_max − c) / initial
+``summary.velocity_ratio``                 max over t ≥ transient_s of max v / initial
+                                           max v (< 1: damped)
+``summary.pressure_ratio``                 the same for |A_p| = −min δp
+``summary.deficit_ratio``                  the same for max(c_max − c)
+``summary.velocity_ratio_final``,          the same three at the end of the run /
+``pressure_ratio_final``,                  initial value
+``deficit_ratio_final``
+``summary.velocity_max_distance_m``,       distance risen when max v, |A_p| and
+``pressure_max_distance_m``,               max(c_max − c) reach their largest value
+``deficit_max_distance_m``                 after transient_s (= distance_m: still
+                                           growing at the end)
 ``summary.pressure_growth_after_transient`` |A_p|(end) / |A_p|(transient_s)
 ``summary.distance_m``                     distance the blockage front rose, m
 ``summary.front_speed_initial_m_s``        |v_bf| at t = 0
@@ -156,6 +167,7 @@ PARAM_OPTIONS = (
     ("amplification_definition", "choice", "fit", "how ΔA_p/Δz is measured"),
     ("slope_window_m", "float", 0.01, "travel window of 'max_slope', m"),
     ("safety_factor", "float", 0.8, "fraction of the stability limit used as dt"),
+    ("advection_scheme", "choice", "second_order", "spatial discretisation"),
     ("gamma", "float", 1.4, "adiabatic index"),
     ("p0_pa", "float", 100000.0, "ambient pressure, Pa"),
     ("air_viscosity_pa_s", "float", 1.85e-05, "air viscosity, Pa s"),
@@ -167,10 +179,14 @@ PARAM_CHOICES = {
     "pressure_amplitude_rule": ("consistent", "paper", "given"),
     "diffusivity_mode": ("constant", "local"),
     "amplification_definition": ("fit", "max_slope", "max_abs_slope", "secant"),
+    "advection_scheme": ("second_order", "upwind_cv", "first_order"),
 }
 
 
 def _add_param_options(parser, skip=()):
+    parser.add_argument("--preset", default="physical", metavar="NAME",
+                        help="open-choice preset under the options below: physical (the "
+                             "defaults) or paper (the fit of `continuum calibrate`)")
     group = parser.add_argument_group("model parameters (defaults: the paper's run; "
                                       "continuum/params.py says why)")
     for name, kind, default, text in PARAM_OPTIONS:
@@ -192,7 +208,6 @@ def _add_param_options(parser, skip=()):
 
 
 def _params_from_args(args, **overrides):
-    from continuum.params import BubbleParams
     from continuum.validate import ParameterError
 
     values = {}
@@ -202,9 +217,23 @@ def _params_from_args(args, **overrides):
             values[name] = val
     values.update(overrides)
     try:
-        return BubbleParams(**values)
+        return _make_params(args, values)
     except ParameterError as err:       # named as the user typed it: --mesh-m, not mesh_m
         raise err.renamed({name: _option(name) for name, *_ in PARAM_OPTIONS}) from None
+
+
+def _make_params(args, values):
+    from continuum.params import DEFAULT_PRESET, BubbleParams
+
+    preset = getattr(args, "preset", DEFAULT_PRESET)
+    if preset == DEFAULT_PRESET:
+        return BubbleParams(**values)
+    from continuum.reproduce import preset_params   # sizes the domain to the preset's widths
+
+    domain = {k: values.pop(k) for k in ("domain_length_m", "domain_above_front_m")
+              if k in values}
+    prm = preset_params(preset, **values)
+    return prm.replace(**domain) if domain else prm
 
 
 # Cost of a bubble run, estimated before it starts. The explicit step is diffusion-limited,
@@ -317,7 +346,7 @@ def _handle_run(args) -> int:
     from continuum.bubble import SimulationError
 
     from continuum.bubble import run_bubble
-    from validation.continuum_figures import (plot_front, plot_isentrope, plot_profiles,
+    from continuum.bubble_figures import (plot_front, plot_isentrope, plot_profiles,
                                               write_atomic)
 
     _progress(f"bubble run J={params.J:g}, K={params.permeability_m2:.3g} m², "
@@ -349,8 +378,10 @@ def _handle_run(args) -> int:
               f"{'undefined' if amp is None else f'{amp:.4g} Pa/m'}, |v_bf| "
               f"{s['front_speed_initial_m_s']:.3g} → {s['front_speed_final_m_s']:.3g} m/s, "
               f"front rose {s['distance_m']:.4g} m, A_p {s['pressure_min_initial_pa']:.4g} → "
-              f"{s['pressure_min_final_pa']:.4g} Pa; max/initial: v {s['velocity_ratio']:.3g}, "
-              f"|δp| {s['pressure_ratio']:.3g}, c_max−c {s['deficit_ratio']:.3g} "
+              f"{s['pressure_min_final_pa']:.4g} Pa; max after transient/initial (final/"
+              f"initial): v {s['velocity_ratio']:.3g} ({s['velocity_ratio_final']:.3g}), "
+              f"|δp| {s['pressure_ratio']:.3g} ({s['pressure_ratio_final']:.3g}), c_max−c "
+              f"{s['deficit_ratio']:.3g} ({s['deficit_ratio_final']:.3g}) "
               f"({s['n_steps']} steps, {s['wall_time_s'] * 1e3:.0f} ms)")
         if args.out:
             print(f"wrote {len(out['files'])} files to {Path(args.out).resolve()}:")
@@ -370,7 +401,7 @@ def _handle_sweep(args) -> int:
     from pathlib import Path
 
     from continuum.sweep import paper_sweep, run_sweep
-    from validation.continuum_figures import plot_sweep, write_atomic
+    from continuum.bubble_figures import plot_sweep, write_atomic
 
     _progress("sweep (first use compiles the parallel kernel, ~20 s)")
     if args.J is None and args.K is None:

@@ -6,7 +6,8 @@ system), flushes it to disk, and ``os.replace``-s it into place. A kill at any m
 worst a hidden ``.NAME.*.tmp`` beside the result, never a truncated result.
 
 It lives in continuum/ beside :mod:`continuum.validate` because continuum/ is the foundation
-package that depends on no other.
+package that depends on no other. So does :func:`cache_dir`, the one place that says where
+granpipe's caches are.
 """
 from __future__ import annotations
 
@@ -19,7 +20,18 @@ from pathlib import Path
 import numpy as np
 
 __all__ = ["atomic_write", "atomic_write_text", "atomic_write_json", "atomic_save_npz",
-           "jsonable"]
+           "atomic_target", "jsonable", "cache_dir", "CACHE_ENV", "file_lock"]
+
+# granpipe's caches under ~/.cache/granpipe, each movable by its environment variable:
+# settled packings (dem/run.py) and compiled helpers (the callback shim, the AOT kernels).
+CACHE_ENV = {"packings": "GRANPIPE_CACHE", "native": "GRANPIPE_NATIVE_CACHE"}
+
+
+def cache_dir(kind: str) -> Path:
+    """The directory of one of granpipe's caches (:data:`CACHE_ENV`): the path in its
+    environment variable if set, else ``~/.cache/granpipe/<kind>``."""
+    env = os.environ.get(CACHE_ENV[kind])
+    return Path(env) if env else Path.home() / ".cache" / "granpipe" / kind
 
 
 def _umask() -> int:
@@ -91,3 +103,52 @@ def atomic_save_npz(path, compressed: bool = False, **arrays) -> Path:
     atomically; returns the path."""
     save = np.savez_compressed if compressed else np.savez
     return _atomic(path, lambda handle: save(handle, **arrays))
+
+
+def atomic_target(path, suffix: str = ""):
+    """Context manager for writers that take a file *name* (matplotlib, meshio, pandas):
+    yields a temporary path beside ``path`` (ending in ``suffix``, for writers that go by the
+    extension), renamed onto ``path`` when the block ends, removed if it raises."""
+    import contextlib
+
+    @contextlib.contextmanager
+    def target():
+        final = Path(path)
+        final.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=final.parent, prefix=f".{final.name}.", suffix=f".tmp{suffix}")
+        os.close(fd)
+        try:
+            yield Path(tmp)
+            os.chmod(tmp, 0o666 & ~_umask())
+            os.replace(tmp, final)
+        except BaseException as err:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+            if isinstance(err, OSError) and (not err.filename or err.filename == tmp):
+                # a full disk: name the file the user will look for, not the temp file
+                raise OSError(err.errno, err.strerror, os.fspath(final)) from err
+            raise
+
+    return target()
+
+
+def file_lock(path):
+    """Exclusive advisory lock on ``path`` (context manager; a no-op without fcntl): one
+    process at a time builds a cached helper, the others wait and then find it built."""
+    import contextlib
+
+    @contextlib.contextmanager
+    def locked():
+        try:
+            import fcntl
+        except ImportError:          # not POSIX: concurrent builders just both build
+            yield
+            return
+        with open(path, "a+b") as f:
+            fcntl.flock(f.fileno(), fcntl.LOCK_EX)
+            try:
+                yield
+            finally:
+                fcntl.flock(f.fileno(), fcntl.LOCK_UN)
+
+    return locked()

@@ -62,8 +62,8 @@ from pathlib import Path
 
 import numpy as np
 
-from continuum.relations import (carman_kozeny_permeability, mixture_sound_speed,
-                                 pressure_diffusivity)
+from continuum.relations import (PARTICLE_FRACTION_CAP, carman_kozeny_permeability,
+                                 mixture_sound_speed, pressure_diffusivity)
 from coupling.air import AirColumn, permeability_per_bin
 from coupling.binning import (bin_averages, bin_particles_and_faces, bin_particles_general,
                               max_two_bins, split_to_particles, split_to_particles_general)
@@ -403,7 +403,7 @@ class AirCoupling:
             if area is not None:
                 face_area = self.area_m2 * self.face_area_ratio
                 v_face = np.where(area > 0.0, flux / np.where(area > 0.0, area, 1.0), 0.0)
-                self.face_advection = (1.0 - np.minimum(area / face_area, 0.95)) * v_face
+                self.face_advection = (1.0 - np.minimum(area / face_area, PARTICLE_FRACTION_CAP)) * v_face
                 # grains leaving through the aperture, per unit TUBE area (q of SPEC §1)
                 self.outlet_q_m_s = float(flux[-1]) / self.area_m2
             else:

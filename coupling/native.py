@@ -59,12 +59,16 @@ import sys
 import threading
 from pathlib import Path
 
+from continuum import files
+
 __all__ = ["native_enabled", "KERNEL_MODULES", "cache_dir", "build_key", "extension_path", "native_module",
            "ensure_built", "build", "kernel", "jit_function", "native_function", "WorkerImports",
            "main"]
 
 #: kernel-source modules compiled into the extension (numba-free; see module docstring)
 KERNEL_MODULES = ("coupling._kernels_binning", "coupling._kernels_air")
+#: modules whose constants the kernels read (frozen into the compiled code): hashed too
+KERNEL_CONSTANT_MODULES = ("continuum.relations",)
 _PREFIX = "granpipe_native_"
 _BUILD_TIMEOUT_S = 900.0
 
@@ -78,16 +82,17 @@ _jit_modules: dict = {}
 # ----------------------------------------------------------------------------- where
 def cache_dir() -> Path:
     """Directory of the built extension: ``$GRANPIPE_NATIVE_CACHE``, else
-    ``~/.cache/granpipe/native`` (as dem/callback.py's ``native_cache_dir``)."""
-    env = os.environ.get("GRANPIPE_NATIVE_CACHE")
-    return Path(env) if env else Path.home() / ".cache" / "granpipe" / "native"
+    ``~/.cache/granpipe/native`` (:func:`continuum.files.cache_dir`)."""
+    return files.cache_dir("native")
 
 
 def native_enabled() -> bool:
     """False when ``GRANPIPE_NATIVE`` is 0/no/off/false: no compiled helpers (JIT kernels, and
-    the air force through LIGGGHTS' implicit fix; coupling/hook.py)."""
-    return os.environ.get("GRANPIPE_NATIVE", "1").strip().lower() not in ("0", "no", "off",
-                                                                          "false")
+    the air force through LIGGGHTS' implicit fix; coupling/hook.py). The switch is dem's
+    (:func:`dem.callback.native_enabled`), which also keeps the callback shim off."""
+    from dem.callback import native_enabled as enabled
+
+    return enabled()
 
 
 def _source_file(module_name: str) -> Path:
@@ -135,7 +140,7 @@ def _versions() -> dict:
 def build_key() -> str:
     """Hash naming the extension: kernel sources, this file, versions, ABI, CPU (16 hex)."""
     h = hashlib.sha256()
-    for path in [_source_file(m) for m in KERNEL_MODULES] + [Path(__file__)]:
+    for path in [_source_file(m) for m in KERNEL_MODULES + KERNEL_CONSTANT_MODULES] + [Path(__file__)]:
         h.update(path.name.encode())
         h.update(path.read_bytes())
     for key, value in sorted(_versions().items()):
@@ -423,27 +428,6 @@ def _trampoline(target, py_fn):
     return namespace[py_fn.__name__]
 
 
-def _file_lock(path: Path):
-    """Exclusive advisory lock on ``path`` (context manager; a no-op without fcntl)."""
-    import contextlib
-
-    @contextlib.contextmanager
-    def locked():
-        try:
-            import fcntl
-        except ImportError:          # not POSIX: concurrent builders just both build
-            yield
-            return
-        with open(path, "a+b") as f:
-            fcntl.flock(f.fileno(), fcntl.LOCK_EX)
-            try:
-                yield
-            finally:
-                fcntl.flock(f.fileno(), fcntl.LOCK_UN)
-
-    return locked()
-
-
 def build(path: Path | None = None, force: bool = False) -> Path:
     """Compile the extension into ``path`` (default :func:`extension_path`) in THIS process
     (imports numba; :func:`ensure_built` runs it in a separate process). Atomic and safe when
@@ -455,7 +439,7 @@ def build(path: Path | None = None, force: bool = False) -> Path:
 
     path = Path(path) if path is not None else extension_path()
     path.parent.mkdir(parents=True, exist_ok=True)
-    with _file_lock(path.parent / (path.name.split(".", 1)[0] + ".lock")):
+    with files.file_lock(path.parent / (path.name.split(".", 1)[0] + ".lock")):
         if path.exists() and not force:
             return path                          # another process built it meanwhile
         t0 = time.perf_counter()
@@ -485,9 +469,8 @@ def build(path: Path | None = None, force: bool = False) -> Path:
             info = {"extension": path.name, "build_key": path.name.split(".", 1)[0][len(_PREFIX):],
                     "exported": exported, "llvm_cpu": llvm.get_host_cpu_name(),
                     "build_s": time.perf_counter() - t0, **_versions()}
-            tmp_info = work / "info.json"
-            tmp_info.write_text(json.dumps(info, indent=1) + "\n")
-            os.replace(tmp_info, path.parent / (path.name.split(".", 1)[0] + ".json"))
+            files.atomic_write_text(path.parent / (path.name.split(".", 1)[0] + ".json"),
+                                    json.dumps(info, indent=1) + "\n")
             _failure_marker(path).unlink(missing_ok=True)
         finally:
             tempfile.tempdir = old_tempdir

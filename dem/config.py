@@ -66,13 +66,8 @@ from continuum.validate import (ParameterError, load_toml, require_choice, requi
                                 require_range)
 
 __all__ = ["Material", "Geometry", "TimeStepping", "Protocol", "Output", "SectionConfig",
-           "load_config", "config_from_mapping", "rayleigh_time_s", "EXTENSION_TABLES",
-           "to_toml", "check_extensions_fit"]
-
-# Tables that other packages parse: table name → (params parser, hook class), dotted paths.
-EXTENSION_TABLES = {
-    "air": ("coupling.params:AirParams", "coupling.hook:AirCoupling"),
-}
+           "load_config", "config_from_mapping", "rayleigh_time_s", "to_toml",
+           "check_column_fits"]
 
 ROLLING_MODELS = ("epsd2", "epsd", "cdt", "none")
 MAX_COHESIVE_OVERLAP = 0.1     # largest allowed sjkr equilibrium overlap δ_eq / R* (docstring)
@@ -395,19 +390,29 @@ def _extension_mapping(obj) -> dict:
 
 
 def config_from_mapping(data: Mapping[str, Any], load_extensions: bool = True,
-                        written: Mapping | None = None) -> SectionConfig:
-    """Build a validated :class:`SectionConfig` from a TOML-like mapping.
+                        extension_parsers: Mapping[str, Any] | None = None) -> SectionConfig:
+    """Validate a config mapping (tables of TOML values) into a :class:`SectionConfig`.
 
-    ``written``: table → the keys the user's file sets (:func:`load_config`), for the checks
-    of :func:`check_extensions_fit` that apply only to values the user chose.
+    Parameters
+    ----------
+    data : mapping
+        Table name → table. dem's own tables are ``material``, ``geometry``, ``time``,
+        ``protocol`` and ``output``.
+    load_extensions : bool
+        Parse the extension tables with their parsers (else keep them as plain dicts, for
+        callers that only need dem's part, e.g. writing the deck).
+    extension_parsers : mapping, optional
+        Tables that a higher layer owns: table name → parser with ``from_mapping(dict)``. dem
+        names no such table itself; the application passes its registry in.
 
-    Unknown tables raise ParameterError naming the table; tables in :data:`EXTENSION_TABLES`
-    are handed to their owner's parser (``Params.from_mapping``) when ``load_extensions``.
+    Raises
+    ------
+    ParameterError
+        A table that is neither dem's nor in ``extension_parsers``, named.
     """
-    from dem.hooks import load_object
-
     tables = {"material": Material, "geometry": Geometry, "time": TimeStepping,
               "protocol": Protocol, "output": Output}
+    parsers = dict(extension_parsers or {})
     kwargs = {}
     extensions = []
     for key, value in data.items():
@@ -415,30 +420,25 @@ def config_from_mapping(data: Mapping[str, Any], load_extensions: bool = True,
             if not isinstance(value, Mapping):
                 raise ParameterError(key, value, "a table", "is not a table")
             kwargs[key] = _from_table(key, value, tables[key])
-        elif key in EXTENSION_TABLES:
+        elif key in parsers:
             if not isinstance(value, Mapping):
                 raise ParameterError(key, value, "a table", "is not a table")
             if load_extensions:
-                parser = load_object(EXTENSION_TABLES[key][0])
                 try:
-                    extensions.append((key, parser.from_mapping(dict(value))))
+                    extensions.append((key, parsers[key].from_mapping(dict(value))))
                 except ParameterError as err:
                     raise _extension_error(key, err) from None
             else:
                 extensions.append((key, dict(value)))
         else:
             raise ParameterError(key, "<table>", "one of the tables: " +
-                                 ", ".join(list(tables) + list(EXTENSION_TABLES)),
-                                 "is not a known table")
-    cfg = SectionConfig(**kwargs, extensions=tuple(extensions))
-    if load_extensions:
-        check_extensions_fit(cfg, written)
-    return cfg
+                                 ", ".join(list(tables) + list(parsers)), "is not a known table")
+    return SectionConfig(**kwargs, extensions=tuple(extensions))
 
 
 def _extension_error(table: str, err: ParameterError) -> ParameterError:
-    """An extension parser's error under the key the user wrote (``air.bin_width_m``), and an
-    unknown key called unknown, not out of range."""
+    """An extension parser's error under the key the user wrote (``TABLE.key``), an unknown
+    key called unknown and a missing value missing, not "out of range"."""
     name = err.name if err.name.startswith(f"{table}.") or err.name == table else f"{table}.{err.name}"
     problem = err.problem
     if problem == "is out of range" and str(err.allowed).startswith("a known key"):
@@ -448,59 +448,56 @@ def _extension_error(table: str, err: ParameterError) -> ParameterError:
     return ParameterError(name, err.value, err.allowed, problem)
 
 
-def check_extensions_fit(cfg: "SectionConfig", written: Mapping | None = None) -> None:
-    """Cross-checks of an extension table against the section, before any run starts.
+def check_column_fits(cfg: "SectionConfig", table: str, params, written=()) -> None:
+    """Cross-checks of a binned-column extension (``params``, parsed from ``[table]``) against
+    the section, before any run starts; the application calls it with its own tables (dem
+    names none). Reads, where ``params`` has them:
 
-    dem does not know the extensions' classes (they are passed in by name); it reads the
-    attributes it needs from the parsed object, where present. For ``[air]``:
-
-    - ``bin_width_m`` at most the air column (the section above the cone): the column must
-      hold at least one bin;
-    - ``sample_interval_s``, when the user's file sets it (``written``: table → keys written
-      in the file; round trips through ``to_mapping`` write every key), at most the run's static + flow + blocked time when that is > 0: a longer
-      interval records nothing after the start (the default is left to short test runs);
+    - ``bin_width_m`` at most the column: the column must hold at least one bin;
+    - ``sample_interval_s``, when the user's file sets it (``written``: the keys the file
+      writes in ``[table]``; a round trip through ``to_mapping`` writes every key), at most
+      the run's static + flow + blocked time when that is > 0: a longer interval records
+      nothing after the start (a default is left to short test runs);
     - every ``probe_depths_m`` / ``slice_depths_m`` inside the column, [0, L].
 
-    The air column runs from the section top down to the cone top, or to the aperture with
-    ``column_bottom = "aperture"`` (coupling/hook.py); its length L from dem's layout.
+    The column runs from the section top down to the cone top, or to the aperture (z = 0)
+    with ``column_bottom = "aperture"``; L from dem's layout.
     """
-    air = cfg.extension("air")
-    if air is None or isinstance(air, Mapping):
-        return
     from dem.deck import section_layout
 
     layout = section_layout(cfg)
-    # the column ends at the cone top, or (column_bottom = "aperture") at the aperture, z = 0
-    bottom = 0.0 if getattr(air, "column_bottom", None) == "aperture" else layout.z_cone_top_m
+    bottom = 0.0 if getattr(params, "column_bottom", None) == "aperture" else layout.z_cone_top_m
     length = float(layout.z_section_top_m - bottom)
-    width = getattr(air, "bin_width_m", None)
+    width = getattr(params, "bin_width_m", None)
     if isinstance(width, (int, float)) and width > length:
-        raise ParameterError("air.bin_width_m", width,
-                             f"<= the air column, {length:.6g} m (section top to its bottom)",
-                             "is wider than the air column")
+        raise ParameterError(f"{table}.bin_width_m", width,
+                             f"<= the column, {length:.6g} m (section top to its bottom)",
+                             "is wider than the column")
     p = cfg.protocol
     run_s = p.static_s + p.flow_s + p.blocked_s
-    interval = getattr(air, "sample_interval_s", None)
-    explicit = written is not None and "sample_interval_s" in written.get("air", ())
-    if explicit and isinstance(interval, (int, float)) and run_s > 0 and interval > run_s:
-        raise ParameterError("air.sample_interval_s", interval,
+    interval = getattr(params, "sample_interval_s", None)
+    if ("sample_interval_s" in written and isinstance(interval, (int, float)) and run_s > 0
+            and interval > run_s):
+        raise ParameterError(f"{table}.sample_interval_s", interval,
                              f"<= the run after settling, static_s + flow_s + blocked_s = {run_s:g} s",
                              "is longer than the run")
     for key in ("probe_depths_m", "slice_depths_m"):
-        depths = getattr(air, key, None) or ()
+        depths = getattr(params, key, None) or ()
         for d in depths:
             if not 0.0 <= d <= length:
-                raise ParameterError(f"air.{key}", list(depths),
+                raise ParameterError(f"{table}.{key}", list(depths),
                                      f"depths in [0, {length:.6g}] m (below the section top, above "
                                      "the column's bottom)",
-                                     f"has {d:g} m outside the air column")
+                                     f"has {d:g} m outside the column")
 
 
-def load_config(path, load_extensions: bool = True) -> SectionConfig:
-    """Read a TOML config file (see examples/) into a validated :class:`SectionConfig`."""
+def load_config(path, load_extensions: bool = True,
+                extension_parsers: Mapping[str, Any] | None = None) -> SectionConfig:
+    """Read a TOML config file (see examples/) into a validated :class:`SectionConfig`
+    (``extension_parsers`` as in :func:`config_from_mapping`)."""
     data = load_toml(path, "CONFIG", "TOML file")
-    written = {name: set(table) for name, table in data.items() if isinstance(table, Mapping)}
-    return config_from_mapping(data, load_extensions=load_extensions, written=written)
+    return config_from_mapping(data, load_extensions=load_extensions,
+                               extension_parsers=extension_parsers)
 
 
 def _toml_value(value) -> str:

@@ -10,13 +10,14 @@ from __future__ import annotations
 
 import math
 import os
+import sys
 from pathlib import Path
 
 import numpy as np
 
-from continuum.files import atomic_write_json, atomic_write_text
+from continuum.files import atomic_target, atomic_write_json, atomic_write_text
 
-__all__ = ["atomic_write_text", "atomic_write_json", "write_vtu_snapshot", "write_pvd",
+__all__ = ["atomic_write_text", "atomic_write_json", "write_vtu_snapshot", "write_pvd", "progress_printer",
            "write_flow_csv", "superficial_velocity_m_s"]
 
 
@@ -39,15 +40,8 @@ def write_vtu_snapshot(path, positions_m, velocities_m_s, radii_m, ids, types) -
                                    "type": np.asarray(types)[order].astype(np.int32),
                                    "radius_m": np.asarray(radii_m)[order].astype(float),
                                    "velocity_m_s": np.asarray(velocities_m_s)[order].astype(float)})
-    tmp = path.with_name(f".tmp{os.getpid()}.{path.name}")
-    try:
+    with atomic_target(path, ".vtu") as tmp:
         meshio.write(os.fspath(tmp), mesh, file_format="vtu")
-        os.replace(tmp, path)
-    except BaseException as err:     # disk full, interrupted: no half-written snapshot
-        tmp.unlink(missing_ok=True)
-        if isinstance(err, OSError) and not err.filename:
-            raise OSError(err.errno, err.strerror, os.fspath(path)) from err   # say which file
-        raise
     return path
 
 
@@ -66,3 +60,22 @@ def write_flow_csv(path, time_s, mass_out_kg, mass_flow_kg_s, q_m_s, base_load_n
     for t, m, f, q, b in zip(time_s, mass_out_kg, mass_flow_kg_s, q_m_s, base_load_n):
         rows.append(f"{t:.9g},{m:.9g},{f:.9g},{q:.9g},{b:.9g}")
     return atomic_write_text(path, "\n".join(rows) + "\n")
+
+
+def progress_printer(stream=None):
+    """A progress callback for :func:`dem.launcher.launch_section`: one status line on
+    ``stream`` (default stderr), rewritten in place: stage, bar, simulated time, rate, ETA."""
+    stream = sys.stderr if stream is None else stream
+
+    def show(rec):
+        rate = rec.get("particle_steps_per_s", float("nan"))
+        eta = rec.get("eta_s", float("nan"))
+        total = rec.get("total_steps") or 0
+        frac = min(1.0, rec["done_steps"] / total) if total else 0.0
+        bar = "#" * int(20 * frac) + "-" * (20 - int(20 * frac))
+        eta_txt = (f"{eta:6.0f} s" if eta == eta
+                   else "until settled" if rec["stage"] == "settle" else "     ? s")
+        stream.write(f"\r{rec['stage']:>6} [{bar}] t_sim = {rec['time_s'] * 1e3:8.2f} ms  "
+                     f"{rate:9.3g} particle-steps/s  ETA {eta_txt}")
+        stream.flush()
+    return show

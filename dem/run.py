@@ -60,10 +60,10 @@ from pathlib import Path
 
 import numpy as np
 
+from continuum import files
 from dem.config import SectionConfig, to_toml
 from dem.deck import GRAVITY_M_S2, Deck, build_deck
 from dem.hooks import hook_name, hook_stages
-from continuum.files import atomic_save_npz
 from dem.output import (atomic_write_json, atomic_write_text, superficial_velocity_m_s,
                         write_flow_csv, write_pvd, write_vtu_snapshot)
 
@@ -71,7 +71,6 @@ __all__ = ["run_section_inprocess", "default_cache_dir", "packing_fraction_slab"
            "column_top_m", "SettleError", "BlowUpError", "DECK_VERSION"]
 
 DECK_VERSION = 6            # bump when deck generation changes what a packing looks like
-GRAVITY = GRAVITY_M_S2
 BLOWUP_SPEED_M_S = 20.0     # a granular column under gravity never gets near this
 BLOWUP_CHECK_STEPS = 50     # a blow-up does not heal: checking every 50 steps catches it
 IN_RUN_ENV = "GRANPIPE_IN_RUN"   # "0": drive in_run hooks with `run N` chunks anyway (comparisons)
@@ -107,8 +106,8 @@ class BlowUpError(RuntimeError):
 
 
 def default_cache_dir() -> Path:
-    env = os.environ.get("GRANPIPE_CACHE")
-    return Path(env) if env else Path.home() / ".cache" / "granpipe" / "packings"
+    """The settled-packing cache: ``$GRANPIPE_CACHE``, else ``~/.cache/granpipe/packings``."""
+    return files.cache_dir("packings")
 
 
 # ----------------------------------------------------------------------------- kernels
@@ -387,7 +386,7 @@ def settled_measurements(engine, cfg: SectionConfig, deck: Deck) -> dict:
     z_hi = top - 3 * d_mean
     phi = packing_fraction_slab(x[:, 2], r, z_lo, z_hi, lay.tube_radius_m) if z_hi > z_lo + d_mean else float("nan")
     base = engine.variable("base_load_n")   # current only if the last run computed forces
-    weight = float(m.sum()) * GRAVITY
+    weight = float(m.sum()) * GRAVITY_M_S2
     return {"n_beads": int(x.shape[0]), "packing_fraction": phi,
             "packing_slab_m": [z_lo, z_hi], "column_top_m": top,
             "column_length_m": top - lay.z_cone_top_m, "base_load_n": base,
@@ -395,6 +394,7 @@ def settled_measurements(engine, cfg: SectionConfig, deck: Deck) -> dict:
             "mean_diameter_m": d_mean}
 
 
+# Long by design: the protocol's stages in order around one engine, hook set and sampler set.
 def run_section_inprocess(cfg: SectionConfig, run_dir, *, cache_dir=None, use_cache: bool = True,
                           hooks=(), progress=None, comm=None, extra_commands=(),
                           checkpoint_every_s: float | None = None, resume: bool = False,
@@ -506,7 +506,8 @@ def run_section_inprocess(cfg: SectionConfig, run_dir, *, cache_dir=None, use_ca
                 summary.update(_settle(engine, deck, hooks, clock, run_dir, started))
                 if use_cache:
                     cache_dir_.mkdir(parents=True, exist_ok=True)
-                    # one name on every rank (LIGGGHTS writes the file collectively)
+                    # one name on every rank (LIGGGHTS writes the file collectively, so
+                    # continuum.files' per-process temp names cannot be used here)
                     pid = os.getpid() if comm is None else comm.bcast(os.getpid(), root=0)
                     tmp = cache_dir_ / f".{key}.restart.tmp{pid}"
                     engine.command(f"write_restart {tmp}")
@@ -520,9 +521,9 @@ def run_section_inprocess(cfg: SectionConfig, run_dir, *, cache_dir=None, use_ca
             clock.n_beads = engine.natoms
             summary["settled"] = settled_measurements(engine, cfg, deck)
             ids, (x, r) = _gather(engine, [engine.positions(), engine.radii()])
-            if rank0:     # atomically: a failed write (disk full) leaves no half file
-                atomic_save_npz(run_dir / "settled.npz", ids=ids, positions_m=x, radii_m=r,
-                                time_s=engine.time_s)
+            if rank0:
+                files.atomic_save_npz(run_dir / "settled.npz", ids=ids, positions_m=x, radii_m=r,
+                                      time_s=engine.time_s)
             engine.commands(deck.tighten)
             engine.commands(deck.flow_thermo)
             if comm is not None:

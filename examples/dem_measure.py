@@ -32,6 +32,8 @@ from pathlib import Path
 
 import numpy as np
 
+from continuum.relations import GRAVITY_M_S2 as G
+
 
 def _cfg(tables):
     from dem.config import config_from_mapping
@@ -40,7 +42,7 @@ def _cfg(tables):
 
 def janssen(args):
     from dem.janssen import apparent_mass_ratio, fit_janssen_base_loads
-    from dem.worker import run_section
+    from dem.launcher import launch_section
 
     R = args.radius_mm * 1e-3
     rows = []
@@ -50,7 +52,7 @@ def janssen(args):
                                  "allow_small_aperture": True, "cone_half_angle_deg": 90.0, "headroom_m": 2e-3},
                     "protocol": {"flow_s": 0.0, "static_s": 10e-3, "wall_shear_m_s": 1e-3},
                     "output": {"snapshot_interval_s": 0.0}})
-        s = run_section(cfg, Path(args.out) / f"H{h_mm:g}mm", cache_dir=args.cache)
+        s = launch_section(cfg, Path(args.out) / f"H{h_mm:g}mm", cache_dir=args.cache)
         st = s["settled"]
         rows.append((st["column_length_m"], st["base_load_n"], st["bed_weight_n"], st["packing_fraction"]))
         print(f"H = {st['column_length_m'] * 1e3:6.2f} mm  N = {st['n_beads']:6d}  phi = {st['packing_fraction']:.3f}  "
@@ -58,20 +60,20 @@ def janssen(args):
               f"ratio {st['apparent_mass_ratio']:.3f}", flush=True)
     H, F, W, phi = map(np.array, zip(*rows))
     # bulk density from the weight of each column (cone-less flat base: W = ρ_b g π R² H)
-    rho_b = float(np.mean(W / (9.81 * math.pi * R ** 2 * H)))
+    rho_b = float(np.mean(W / (G * math.pi * R ** 2 * H)))
     lam = fit_janssen_base_loads(H, F, rho_b, R)
     mu_w = 0.4
     K = R / (2 * mu_w * lam)
     print(f"Janssen fit: rho_b = {rho_b:.1f} kg/m3, lambda = {lam * 1e3:.3f} mm, K_J = R/(2 mu_w lambda) = {K:.3f} "
-          f"(mu_w = {mu_w}); saturation load rho_b g pi R^2 lambda = {rho_b * 9.81 * math.pi * R ** 2 * lam * 1e6:.2f} uN")
+          f"(mu_w = {mu_w}); saturation load rho_b g pi R^2 lambda = {rho_b * G * math.pi * R ** 2 * lam * 1e6:.2f} uN")
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     fig, ax = plt.subplots(figsize=(5, 3.5))
     hh = np.linspace(0, H.max() * 1.1, 100)
     ax.plot(H * 1e3, F * 1e6, "o", label="DEM, base load (wall sliding)")
-    ax.plot(hh * 1e3, rho_b * 9.81 * math.pi * R ** 2 * hh * 1e6, ":", label="hydrostatic (weight)")
-    ax.plot(hh * 1e3, rho_b * 9.81 * math.pi * R ** 2 * lam * (1 - np.exp(-hh / lam)) * 1e6, "-",
+    ax.plot(hh * 1e3, rho_b * G * math.pi * R ** 2 * hh * 1e6, ":", label="hydrostatic (weight)")
+    ax.plot(hh * 1e3, rho_b * G * math.pi * R ** 2 * lam * (1 - np.exp(-hh / lam)) * 1e6, "-",
             label=f"Janssen λ = {lam * 1e3:.2f} mm, K_J = {K:.2f}")
     ax.set_xlabel("column height H (mm)")
     ax.set_ylabel("base load (µN)")
@@ -87,7 +89,7 @@ def janssen(args):
 def apertures(args):
     from scipy.optimize import curve_fit
 
-    from dem.worker import run_section
+    from dem.launcher import launch_section
 
     rows = []
     for a_mm in args.apertures_mm:
@@ -96,7 +98,7 @@ def apertures(args):
                                  "allow_small_aperture": True},
                     "protocol": {"flow_s": args.flow_s, "static_s": 2e-3},
                     "output": {"snapshot_interval_s": 0.0}})
-        s = run_section(cfg, Path(args.out) / f"D{a_mm:g}mm", cache_dir=args.cache)
+        s = launch_section(cfg, Path(args.out) / f"D{a_mm:g}mm", cache_dir=args.cache)
         q = s["outlet"].get("mean_q_m_s", float("nan"))
         rows.append((a_mm * 1e-3, q, s["outlet"]["mean_mass_flow_kg_s"], s["settled"]["packing_fraction"]))
         print(f"aperture {a_mm:5.2f} mm ({a_mm / 0.175:5.1f} d): q = {q * 1e3:7.3f} mm/s  "
@@ -106,7 +108,7 @@ def apertures(args):
     rho_b = 2500.0 * float(np.nanmean(phi))
     d = 175e-6
     flowing = q > 0.05 * np.nanmax(q)
-    bev = lambda D_, C, k: C * rho_b * math.sqrt(9.81) * np.clip(D_ - k * d, 0, None) ** 2.5  # noqa: E731
+    bev = lambda D_, C, k: C * rho_b * math.sqrt(G) * np.clip(D_ - k * d, 0, None) ** 2.5  # noqa: E731
     (C, k), _ = curve_fit(bev, D[flowing], Fm[flowing], p0=[0.58, 1.5], bounds=([0.01, 0.0], [5.0, 5.0]))
     print(f"Beverloo fit over flowing apertures: C = {C:.3f}, k = {k:.2f} (literature C ≈ 0.58, k ≈ 1.4–1.6)")
     for Di, Fi in zip(D, Fm):

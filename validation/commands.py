@@ -47,30 +47,73 @@ def _report(args) -> int:
     return 0
 
 
-def _closure(args) -> int:
-    from .closure import ClosureSettings, extract_closure
-    from .fields import FieldsError, load_fields
-    from .fronts import detect_fronts
+def _campaign_closure(batch_dir) -> int:
+    """``granpipe closure BATCH_DIR``: the release-phase J of every finished run, pooled per
+    point of the swept parameters other than the seed, into ``BATCH_DIR/closure.html``."""
+    from pathlib import Path
+
+    from .batch import collect_results
+    from .closure import DEM_RELEASE_SETTINGS
+    from .closure_report import write_campaign_report
+    table = collect_results(batch_dir)
+    done = table[table["status"] == "done"]
+    swept = [c for c in table.columns if "." in c and c != "protocol.seed"]
+    points = {}
+    for _, row in done.iterrows():
+        key = tuple((c, row[c]) for c in swept)
+        points.setdefault(key, []).append(Path(batch_dir) / row["run"])
+    if not points:
+        print(f"granpipe: error: {batch_dir} has no finished run", file=sys.stderr)
+        return 2
+    out = Path(batch_dir) / "closure.html"
+    write_campaign_report([(dict(k), runs) for k, runs in points.items()], out,
+                          DEM_RELEASE_SETTINGS, parameters=swept or None)
+    print(out)
+    return 0
+
+
+def _slab_lines(run_dir) -> list[str]:
+    """The release-phase J of a run that wrote slabs.npz (validation/closure.py)."""
     from continuum.validate import ParameterError
-    from .closure import resample_uniform
+    from .closure import DEM_RELEASE_SETTINGS, slab_closure
+    from .slabs import SlabsError
+    try:
+        r = slab_closure(run_dir, DEM_RELEASE_SETTINGS, keep_samples=False)
+    except (ParameterError, SlabsError, ValueError) as err:
+        return [f"J from release phases (slabs): not extracted ({err})"]
+    worst = min(r.dependence, key=lambda d: d.constancy.p_value
+                if d.constancy.p_value == d.constancy.p_value else 1.0)
+    return [f"J from release phases (slabs) = {r.j_closure:.4g}  95% interval "
+            f"[{r.j_ci[0]:.4g}, {r.j_ci[1]:.4g}]  R² linear / monotone = {r.r2:.3f} / "
+            f"{r.r2_isotonic:.3f}  ({r.n_events} events, {r.n_phases} phases); strongest "
+            f"dependence of J: {worst.variable} (χ² p = {worst.constancy.p_value:.2g})"]
+
+
+def _closure(args) -> int:
+    from .batch import is_batch_dir
+    if is_batch_dir(args.run_dir):
+        return _campaign_closure(args.run_dir)
+    from continuum.validate import ParameterError
+    from .analysis import fronts_and_closure
+    from .closure import ClosureSettings
+    from .fields import FieldsError
     try:
         settings = ClosureSettings(window_samples=args.window)   # before reading anything
     except ParameterError as err:
         raise err.renamed({"window_samples": "--window"}) from None
     try:
-        fields = resample_uniform(load_fields(args.run_dir))   # same grid as the report
+        # the same sequence (and resampled grid) as the report and the batch
+        found = fronts_and_closure(args.run_dir, settings,
+                                   progress=lambda step: print(f"[validation] {step}", file=sys.stderr,
+                                                               flush=True))
     except FieldsError as err:
         return _fields_error(err)
-    print("[validation] detecting fronts", file=sys.stderr, flush=True)
-    fronts = detect_fronts(fields)
-    print("[validation] extracting the J closure", file=sys.stderr, flush=True)
-    out = {"run_dir": str(args.run_dir), "fronts": fronts.as_dict()}
-    try:
-        res = extract_closure(fields, settings, fronts=fronts)
-        out["closure"] = res.as_dict()
-    except ParameterError as err:
+    out = {"run_dir": str(args.run_dir), "fronts": found.fronts.as_dict()}
+    if found.closure is not None:
+        out["closure"] = found.closure.as_dict()
+    else:
         out["closure"] = None
-        out["closure_error"] = str(err)
+        out["closure_error"] = str(found.closure_error)
     if args.json:
         print(json.dumps(_jsonable(out)))
         return 0
@@ -80,6 +123,10 @@ def _closure(args) -> int:
               f"  R² = {cl['r2']:.3f}  c_max = {cl['c_max']:.4f}  ({cl['n_samples']} samples)")
     else:
         print(f"J: not extracted ({out['closure_error']})")
+    from pathlib import Path
+    if (Path(args.run_dir) / "slabs.npz").exists():
+        for line in _slab_lines(args.run_dir):
+            print(line)
     for kind in ("decompaction", "blockage"):
         for f in out["fronts"][kind]:
             lo, hi = f["speed_ci_m_s"]

@@ -25,10 +25,14 @@ from pathlib import Path
 import numpy as np
 
 from continuum.files import atomic_write_text
+from continuum.html import REPORT_CSS as _CSS
+from continuum.html import html_table as _table
+from continuum.html import md_table as _md_table
 
-from .closure import ClosureResult, ClosureSettings, extract_closure, j_stability
+from .analysis import fronts_and_closure
+from .closure import ClosureResult, ClosureSettings, j_stability
 from .continuum_fit import ContinuumComparison, compare_with_continuum
-from .cycles import cycle_table, forcing_period_s
+from .cycles import cycle_rule, cycle_table, forcing_period_s
 from .fields import Fields, load_fields
 from .fronts import FrontAnalysis, FrontRule, detect_fronts
 from . import diagrams
@@ -68,17 +72,10 @@ def analyse_run(fields: Fields, *, run_continuum: bool = True, stability: bool =
                 closure_settings: ClosureSettings = ClosureSettings(),
                 front_rule: FrontRule = FrontRule(), quiet: bool = True) -> RunAnalysis:
     """Fronts, J closure (with stability), continuum comparison of one run's fields."""
-    from continuum.validate import ParameterError
-    from .closure import resample_uniform
-    fields = resample_uniform(fields)       # one uniform time grid for every analysis
-    _progress("detecting fronts", quiet)
-    fronts = detect_fronts(fields, front_rule)
-    closure, err = None, ""
-    _progress("extracting the J closure", quiet)
-    try:
-        closure = extract_closure(fields, closure_settings, fronts=fronts)
-    except ParameterError as exc:
-        err = str(exc)
+    found = fronts_and_closure(fields, closure_settings, front_rule,
+                               progress=lambda step: _progress(step, quiet))
+    fields, fronts, closure = found.fields, found.fronts, found.closure
+    err = "" if found.closure_error is None else str(found.closure_error)
     rows = []
     if stability and closure is not None:
         _progress("J stability under subsampling and rebinning", quiet)
@@ -296,28 +293,48 @@ def _loop_slopes(fields: Fields, rows):
 
 
 # ------------------------------------------------------------------------------ writers
-_CSS = """body{font-family:sans-serif;max-width:1250px;margin:1em auto;color:#222}
-table{border-collapse:collapse;font-size:13px;margin:.5em 0}td,th{border:1px solid #bbb;
-padding:3px 6px;text-align:left;vertical-align:top}th{background:#eee}img{max-width:100%}
-h2{border-bottom:2px solid #446;margin-top:1.6em}.note{color:#555;font-size:13px}
-.err{color:#a00}"""
+def _release_section(fields: Fields) -> list[str]:
+    """The release-phase J on Lagrangian slabs (validation/closure.py), when the run wrote
+    ``slabs.npz``: its key numbers here, the full page as ``closure.html`` beside the report."""
+    if not fields.source:
+        return []
+    run_dir = Path(fields.source).parent
+    if not (run_dir / "slabs.npz").exists():
+        return []
+    from continuum.validate import ParameterError
+    from .closure import DEM_RELEASE_SETTINGS, slab_closure
+    from .closure_report import write_closure_report
+    from .slabs import SlabsError
+    out = ["<h2 id='release'>J from release phases (Lagrangian slabs)</h2>"]
+    rows = []
+    for label, settings in (("release from the plugged rest", DEM_RELEASE_SETTINGS),
+                            ("every forced cycle", dataclasses.replace(DEM_RELEASE_SETTINGS,
+                                                                       cycles="forcing"))):
+        try:
+            r = slab_closure(run_dir, settings, keep_samples=False)
+        except (ParameterError, SlabsError, ValueError) as err:
+            rows.append((label, "—", "—", "—", "—", html.escape(str(err))))
+            continue
+        worst = min(r.dependence, key=lambda d: d.constancy.p_value
+                    if math.isfinite(d.constancy.p_value) else 1.0)
+        rows.append((label, f"{r.j_closure:.4g}", _fmt(list(r.j_ci)),
+                     f"{r.r2:.3f} / {r.r2_isotonic:.3f}", f"{r.n_events} / {r.n_phases}",
+                     f"{worst.variable} (χ² p = {worst.constancy.p_value:.2g})"))
+    out.append(_table(rows, ("phases", "J", "95 % interval", "R² linear / monotone",
+                             "events / phases", "strongest dependence of J")))
+    try:
+        page = write_closure_report(run_dir, run_dir / "closure.html", DEM_RELEASE_SETTINGS,
+                                    title=f"J from release phases — {run_dir}")
+        out.append(f"<p class='note'>Full analysis (fits, per-slab J, dependence, stability): "
+                   f"{html.escape(page.name)} beside this report. J is identified only when "
+                   "its interval excludes zero with a half-width ≤ 25 % and it depends on "
+                   "nothing the closure leaves out.</p>")
+    except (ParameterError, SlabsError, ValueError) as err:
+        out.append(f"<p class='err'>closure.html not written: {html.escape(str(err))}</p>")
+    return out
 
 
-def _table(rows, header) -> str:
-    out = ["<table><tr>" + "".join(f"<th>{html.escape(h)}</th>" for h in header) + "</tr>"]
-    for row in rows:
-        out.append("<tr>" + "".join(f"<td>{html.escape(str(c))}</td>" for c in row) + "</tr>")
-    out.append("</table>")
-    return "\n".join(out)
-
-
-def _md_table(rows, header) -> str:
-    out = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    for row in rows:
-        out.append("| " + " | ".join(str(c).replace("|", "\\|") for c in row) + " |")
-    return "\n".join(out)
-
-
+# Long by design: the report's sections in reading order, each a few lines of HTML and Markdown.
 def write_report(source, out: str | os.PathLike | None = None, *, analysis: RunAnalysis | None =
                  None, run_continuum: bool = True, stability: bool = True, quiet: bool = True,
                  title: str | None = None) -> tuple[Path, Path]:
@@ -435,12 +452,15 @@ def write_report(source, out: str | os.PathLike | None = None, *, analysis: RunA
     parts.append(_table(front_rows, ("front", "cycle", "speed (m/s)", "95 % interval", "bins",
                                      "direction")))
     parts.append(img("fronts", "fronts"))
-    cycles = cycle_table(a.fronts)
     forcing = forcing_period_s(fields.summary)
+    rule = cycle_rule(fields.summary)
+    cycles = cycle_table(a.fronts if rule == a.fronts.rule else detect_fronts(fields, rule))
     parts.append("<h2 id='cycles'>Stop/start cycles</h2>")
     parts.append("<p class='note'>" + html.escape(
         f"{len(cycles)} cycle(s) detected; outlet forcing period "
         + (f"{forcing * 1e3:.4g} ms" if forcing == forcing else "none (not forced)")
+        + (f" (counted with a stop threshold at {rule.threshold_fraction:g} of the flowing "
+           "amplitude)" if forcing == forcing else "")
         + ". T_f = stop − start time of the bins both fronts crossed (upper / lower quarter "
           "of them); the period is start to next start (SPEC §2: T_f shorter near the top).")
         + "</p>")
@@ -452,6 +472,7 @@ def write_report(source, out: str | os.PathLike | None = None, *, analysis: RunA
                         ("cycle", "start (ms)", "period (ms)", "T_f top (ms)",
                          "T_f bottom (ms)", "decompaction (m/s) [95 %]",
                          "blockage (m/s) [95 %]")))
+    parts.extend(_release_section(fields))
     parts.append("<h2 id='continuum'>Continuum model with the DEM's J beside the DEM</h2>")
     crow = [("J measured / J run in the model, c_max", f"{cmp_.j_closure:.4g} / "
              f"{_fmt(cmp_.j_model)}, {cmp_.c_max:.4f}"),
