@@ -448,7 +448,8 @@ def _extension_error(table: str, err: ParameterError) -> ParameterError:
     return ParameterError(name, err.value, err.allowed, problem)
 
 
-def check_column_fits(cfg: "SectionConfig", table: str, params, written=()) -> None:
+def check_column_fits(cfg: "SectionConfig", table: str, params, written=(),
+                      what: str = "column") -> None:
     """Cross-checks of a binned-column extension (``params``, parsed from ``[table]``) against
     the section, before any run starts; the application calls it with its own tables (dem
     names none). Reads, where ``params`` has them:
@@ -471,8 +472,8 @@ def check_column_fits(cfg: "SectionConfig", table: str, params, written=()) -> N
     width = getattr(params, "bin_width_m", None)
     if isinstance(width, (int, float)) and width > length:
         raise ParameterError(f"{table}.bin_width_m", width,
-                             f"<= the column, {length:.6g} m (section top to its bottom)",
-                             "is wider than the column")
+                             f"<= the {what}, {length:.6g} m (section top to its bottom)",
+                             f"is wider than the {what}")
     p = cfg.protocol
     run_s = p.static_s + p.flow_s + p.blocked_s
     interval = getattr(params, "sample_interval_s", None)
@@ -488,7 +489,7 @@ def check_column_fits(cfg: "SectionConfig", table: str, params, written=()) -> N
                 raise ParameterError(f"{table}.{key}", list(depths),
                                      f"depths in [0, {length:.6g}] m (below the section top, above "
                                      "the column's bottom)",
-                                     f"has {d:g} m outside the column")
+                                     f"has {d:g} m outside the {what}")
 
 
 def load_config(path, load_extensions: bool = True,

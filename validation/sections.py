@@ -50,7 +50,7 @@ def config_from_mapping(data, load_extensions: bool = True, written=None):
                                      extension_parsers=_parsers())
     air = cfg.extension("air")
     if load_extensions and air is not None:
-        config.check_column_fits(cfg, "air", air, (written or {}).get("air", ()))
+        config.check_column_fits(cfg, "air", air, (written or {}).get("air", ()), "air column")
     return cfg
 
 

@@ -47,9 +47,8 @@ def test_check_3_measures_the_force_liggghts_applied(tmp_path):
     is not zero (the engine did add it)."""
     import numpy as np
 
-    from coupling.verify import MOMENTUM_TOLERANCE, _verify_child
+    from coupling.verify import MOMENTUM_TOLERANCE, _run
     from dem.config import config_from_mapping
-    from dem.worker import call_in_worker
 
     section = {"material": {"youngs_modulus_pa": 1e6, "wall_youngs_modulus_pa": 1e6},
                "geometry": {"section_length_m": 2e-3, "headroom_m": 2e-3},
@@ -58,8 +57,8 @@ def test_check_3_measures_the_force_liggghts_applied(tmp_path):
     dt = config_from_mapping(section, load_extensions=False).timestep_s
     air = {"thermodynamics": "isothermal", "top_pressure_pa": 1e5 + 50.0,
            "sample_interval_s": 10 * dt}
-    s = call_in_worker(_verify_child, section, str(tmp_path / "run"), air,
-                       {"measure_applied_force": True}, cache_dir=str(tmp_path / "cache"))
+    s = _run(section, tmp_path / "run", air, {"measure_applied_force": True}, "check 3",
+             str(tmp_path / "cache"))
     tr = s["air"]["trace"]
     applied = np.array(tr["applied_force_up_n"])
     expected = np.array(tr["expected_force_up_n"])[-len(applied):]

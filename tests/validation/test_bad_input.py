@@ -187,7 +187,7 @@ def test_parameter_error_survives_pickling_and_the_worker_pipe(tmp_path):
                                                                    err.allowed, err.problem)
     assert str(back) == str(err)
     with pytest.raises(ParameterError) as info:
-        call_in_worker("dem.config:config_from_mapping",
+        call_in_worker("validation.sections:config_from_mapping",
                        {"geometry": {"section_length_m": 3e-3}, "air": {"probe_depths_m": [0.5]}})
     assert info.value.name == "air.probe_depths_m" and "outside the air column" in str(info.value)
 

@@ -21,16 +21,16 @@ def _engine_failure(*args, **kwargs):
 
 
 def test_dem_run_engine_failure_exits_3(tmp_path, monkeypatch, capsys):
-    import dem.worker
-    monkeypatch.setattr(dem.worker, "run_section", _engine_failure)
+    import validation.sections
+    monkeypatch.setattr(validation.sections, "run_section", _engine_failure)
     assert main(["dem", "run", TINY, "--out", str(tmp_path / "r"), "--quiet"]) == 3
     err = capsys.readouterr().err
     assert "granpipe dem run: engine failed" in err and "Lost atoms" in err
 
 
 def test_dem_run_checkpointed_engine_failure_exits_3(tmp_path, monkeypatch, capsys):
-    import dem.checkpoint
-    monkeypatch.setattr(dem.checkpoint, "run_section_checkpointed", _engine_failure)
+    import validation.sections
+    monkeypatch.setattr(validation.sections, "run_section", _engine_failure)
     assert main(["dem", "run", TINY, "--out", str(tmp_path / "r"), "--quiet",
                  "--checkpoint-every-s", "0.01"]) == 3
 
@@ -54,25 +54,25 @@ def test_verify_with_a_failing_check_exits_1(monkeypatch, capsys):
 
 
 def test_resume_without_a_checkpoint_starts_afresh_and_says_so(tmp_path, monkeypatch, capsys):
-    import dem.checkpoint
+    import validation.sections
     seen = {}
 
-    def fake(cfg, run_dir, **kw):
-        seen.update(kw)
+    def fake(cfg, run_dir, how, **kw):
+        seen["how"] = how
         return {"settled": {"n_beads": 1, "packing_fraction": 0.58}, "outlet": {}}
 
-    monkeypatch.setattr(dem.checkpoint, "run_section_checkpointed", fake)
+    monkeypatch.setattr(validation.sections, "run_section", fake)
     assert main(["dem", "run", TINY, "--out", str(tmp_path / "r"), "--resume", "--quiet"]) == 0
-    assert "no checkpoint in" in capsys.readouterr().err and seen["resume"] is True
+    assert "no checkpoint in" in capsys.readouterr().err and seen["how"].resume is True
 
 
 def test_a_full_disk_is_one_line_exit_1(tmp_path, monkeypatch, capsys):
-    import dem.worker
+    import validation.sections
 
     def full(*args, **kwargs):
         raise OSError(errno.ENOSPC, "No space left on device", str(tmp_path / "r" / "summary.json"))
 
-    monkeypatch.setattr(dem.worker, "run_section", full)
+    monkeypatch.setattr(validation.sections, "run_section", full)
     assert main(["dem", "run", TINY, "--out", str(tmp_path / "r"), "--quiet"]) == 1
     err = capsys.readouterr().err.strip().splitlines()
     assert err[-1] == f"granpipe: error: No space left on device: {tmp_path / 'r' / 'summary.json'}"
@@ -80,12 +80,12 @@ def test_a_full_disk_is_one_line_exit_1(tmp_path, monkeypatch, capsys):
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
 def test_an_interrupt_exits_128_plus_the_signal(tmp_path, monkeypatch, capsys, sig):
-    import dem.worker
+    import validation.sections
 
     def interrupted(*args, **kwargs):
         raise Interrupted(sig)
 
-    monkeypatch.setattr(dem.worker, "run_section", interrupted)
+    monkeypatch.setattr(validation.sections, "run_section", interrupted)
     assert main(["dem", "run", TINY, "--out", str(tmp_path / "r"), "--quiet"]) == 128 + sig
     assert f"interrupted by {sig.name}" in capsys.readouterr().err
 
@@ -95,12 +95,13 @@ def test_an_in_process_run_stops_at_its_time_limit(tmp_path, monkeypatch):
     """An in-process run's wall-time limit ($GRANPIPE_RUN_TIMEOUT_S, or timeout_s=): the
     settle of a fresh 3 mm bed takes ≈ 15 s, a limit of 2 s ends it with RunTimeout (through
     the worker: EngineError naming it), long before the worker's own timeout."""
-    from dem.config import load_config
-    from dem.worker import EngineError, run_section
-
     import time
+
+    from dem.worker import EngineError
+    from validation.sections import Launch, load_config, run_section
+
     monkeypatch.setenv("GRANPIPE_RUN_TIMEOUT_S", "2")
     t0 = time.monotonic()
     with pytest.raises(EngineError, match="RunTimeout: the run passed its wall-time limit"):
-        run_section(load_config(TINY), tmp_path / "r", use_cache=False, timeout_s=120)
+        run_section(load_config(TINY), tmp_path / "r", Launch(timeout_s=120), use_cache=False)
     assert time.monotonic() - t0 < 10          # interpreter start + 2 s + one settle chunk
