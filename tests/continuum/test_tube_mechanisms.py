@@ -67,20 +67,21 @@ def test_wave_train_at_low_permeability_has_a_mesh_independent_period():
         a = runs[(0.1, dz)]
         ph = a["per_height"]
         assert a["stop_and_go_at_mid_heights"]
-        # static most of the time: measured 0.21 (dz 4 mm), 0.31 (2 mm)
+        # static most of the time: measured 0.22 (dz 4 mm), 0.33 (2 mm)
         assert ph["450mm"]["flowing_fraction"] < 0.4
         # the pressure drop grows toward the top and reaches kPa (SPEC §2: up to ≈ 3000 Pa);
-        # measured at 950 mm −3.2 / −3.6 kPa, at 200 mm −8.4 / −6.4 kPa (dz 4 / 2 mm): bounds
-        # at ≈ 75 % of the smaller magnitude (the dz dependence is ≈ 25 % at 200 mm)
+        # measured at 950 mm −3.2 / −3.6 kPa, at 200 mm −8.1 / −6.0 kPa (dz 4 / 2 mm): bounds
+        # at ≈ 80 % of the smaller magnitude (the dz dependence is ≈ 25 % at 200 mm)
         assert ph["200mm"]["pressure_drop_pa"] < ph["950mm"]["pressure_drop_pa"] < -2500.0
         assert ph["200mm"]["pressure_drop_pa"] < -5000.0
         periods.append(a["pressure_period_s"])
-    # measured 42.9 ms (dz 4 mm) and 41.2 ms (2 mm): a deterministic model, so the bound is
-    # the mesh dependence (4 %) with room for round-off shifting a chaotic train (±20 %)
-    assert 0.034 < periods[0] < 0.052
+    # measured 41.1 ms (dz 4 mm) and 37.4 ms (2 mm) (42.9 / 41.2 before the upwind air
+    # transport): a deterministic model, so the bound is the mesh dependence (≈ 10 %) with
+    # room for round-off shifting a chaotic train (±20 % around 39 ms)
+    assert 0.031 < periods[0] < 0.047
     assert periods[1] == pytest.approx(periods[0], rel=0.15)
     # with the Carman–Kozeny permeability the air drains across a band: no train, the
-    # column flows most of the time (measured 0.89)
+    # column flows most of the time (measured 0.90)
     assert runs[(1.0, 4e-3)]["per_height"]["450mm"]["flowing_fraction"] > 0.85
 
 
@@ -95,13 +96,13 @@ def test_whole_tube_cycle_at_lower_j_and_k_is_reproducible_under_mesh_refinement
         results[dz] = analyse_tube(runs[dz])
     for dz, a in results.items():
         ph = a["per_height"]
-        # the tube stops as a whole: swing measured 0.86 (dz 4 mm), 0.77 (2 mm)
+        # the tube stops as a whole: swing measured 0.86 (dz 4 mm), 0.79 (2 mm)
         assert a["oscillates"] and a["tube_flowing_swing"] > 0.7
-        # not an outlet trigger: the outlet runs (measured 0 and 1 blockages)
+        # not an outlet trigger: the outlet runs (measured 0 blockages at both dz)
         assert a["outlet_blockages"] <= 3
         # flow starts at the bottom: both fronts run UP, the blockage front faster
         assert a["band_onset_speed_m_s"] < 0.0 and a["band_stop_speed_m_s"] < 0.0
-        # measured onset −7.8 m/s, stop −20.8 / −19.2 m/s: the ratio is 2.5–2.7
+        # measured onset −7.8 m/s, stop −20.8 / −18.5 m/s: the ratio is 2.4–2.7
         assert abs(a["band_stop_speed_m_s"]) > 2.0 * abs(a["band_onset_speed_m_s"])
         # pressure drop grows toward the top; flowing time shorter near the top (SPEC §2)
         drops = [ph[k]["pressure_drop_pa"] for k in ("950mm", "700mm", "450mm", "200mm")]
@@ -109,7 +110,7 @@ def test_whole_tube_cycle_at_lower_j_and_k_is_reproducible_under_mesh_refinement
         tf = [ph[k]["flowing_time_s"] for k in ("950mm", "700mm", "450mm", "200mm")]
         assert all(b < a_ for a_, b in zip(tf[:-1], tf[1:]))
         # δp–δc follows the isentropic slope of air carried by the grains (SPEC §4.6)
-        # measured 3.8 % and 4.1 % below (dz 4 / 2 mm): the fit over flowing and static samples
+        # measured 3.9 % and 4.3 % below (dz 4 / 2 mm): the fit over flowing and static samples
         assert a["dp_dc_slope_pa"] == pytest.approx(a["isentropic_slope_consistent_pa"], rel=0.06)
         # only transients move air relative to the grains (SPEC §2: slope 1 ± 0.02). One
         # window of ≈ 10 cycles moves by ±5 % with its start (a partial cycle: 1.01–1.10 at
@@ -125,7 +126,7 @@ def test_whole_tube_cycle_at_lower_j_and_k_is_reproducible_under_mesh_refinement
     assert not drained["oscillates"] and drained["tube_flowing_swing"] < 0.1
     assert drained["per_height"]["450mm"]["flowing_fraction"] > 0.9
     a4, a2 = results[4e-3], results[2e-3]
-    # measured 147 ms (dz 4 mm) and 138 ms (2 mm); ±20 % as for the train above
+    # measured 148 ms (dz 4 mm) and 140 ms (2 mm); ±20 % as for the train above
     assert 0.11 < a2["pressure_period_s"] < 0.17
     assert a2["pressure_period_s"] == pytest.approx(a4["pressure_period_s"], rel=0.1)
     assert a2["band_onset_speed_m_s"] == pytest.approx(a4["band_onset_speed_m_s"], rel=0.1)
