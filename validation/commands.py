@@ -63,21 +63,23 @@ def _campaign_closure(batch_dir) -> int:
     return 0
 
 
-def _slab_lines(run_dir) -> list[str]:
-    """The release-phase J of a run that wrote slabs.npz (validation/closure.py)."""
+def _slab_closure(run_dir):
+    """The release-phase J of a run that wrote slabs.npz (validation/closure.py): (lines to
+    print, mapping for --json)."""
     from continuum.validate import ParameterError
     from .closure import DEM_RELEASE_SETTINGS, slab_closure
     from .slabs import SlabsError
     try:
         r = slab_closure(run_dir, DEM_RELEASE_SETTINGS, keep_samples=False)
     except (ParameterError, SlabsError, ValueError) as err:
-        return [f"J from release phases (slabs): not extracted ({err})"]
+        return [f"J from release phases (slabs): not extracted ({err})"], {"error": str(err)}
     worst = min(r.dependence, key=lambda d: d.constancy.p_value
                 if d.constancy.p_value == d.constancy.p_value else 1.0)
     return [f"J from release phases (slabs) = {r.j_closure:.4g}  95% interval "
             f"[{r.j_ci[0]:.4g}, {r.j_ci[1]:.4g}]  R² linear / monotone = {r.r2:.3f} / "
             f"{r.r2_isotonic:.3f}  ({r.n_events} events, {r.n_phases} phases); strongest "
-            f"dependence of J: {worst.variable} (χ² p = {worst.constancy.p_value:.2g})"]
+            f"dependence of J: {worst.variable} (χ² p = {worst.constancy.p_value:.2g})"], \
+        r.to_mapping()
 
 
 def _closure(args) -> int:
@@ -100,6 +102,10 @@ def _closure(args) -> int:
     else:
         out["closure"] = None
         out["closure_error"] = str(found.closure_error)
+    from pathlib import Path
+    slab_lines = []
+    if (Path(args.run_dir) / "slabs.npz").exists():
+        slab_lines, out["release_closure"] = _slab_closure(args.run_dir)
     if args.json:
         print(json.dumps(_jsonable(out)))
         return 0
@@ -109,10 +115,8 @@ def _closure(args) -> int:
               f"  R² = {cl['r2']:.3f}  c_max = {cl['c_max']:.4f}  ({cl['n_samples']} samples)")
     else:
         print(f"J: not extracted ({out['closure_error']})")
-    from pathlib import Path
-    if (Path(args.run_dir) / "slabs.npz").exists():
-        for line in _slab_lines(args.run_dir):
-            print(line)
+    for line in slab_lines:
+        print(line)
     for kind in ("decompaction", "blockage"):
         for f in out["fronts"][kind]:
             lo, hi = f["speed_ci_m_s"]

@@ -17,6 +17,14 @@ speed, which the default front threshold (2 % of the flowing amplitude, just abo
 noise: validation/fronts.py) counts as flow, so the stops of a forced run are missed. Their
 cycles are counted with the threshold at 10 % of the flowing amplitude: a stop is the speed
 falling below a tenth of what the flow reached.
+
+A square-wave forcing also says when each cycle can begin: :func:`forced_cycle_table` takes
+one cycle per forcing period, from one suction onset to the next, and in it each bed bin's
+start (the first sample at or above that threshold) and stop (the first sample below it, for
+``persistence`` samples, after the injection began). Why: the k-th start of every bin is
+cycle k only if no bin twitches; in a forced run the rebound after each stop and the creep
+under injection give some bins extra episodes, which shifts their cycle count. Within a
+forcing window the k-th cycle cannot be confused with another.
 """
 from __future__ import annotations
 
@@ -27,7 +35,7 @@ import numpy as np
 
 from .fronts import FrontAnalysis, FrontRule
 
-__all__ = ["CycleRow", "cycle_table", "cycle_rule", "forcing_period_s"]
+__all__ = ["CycleRow", "cycle_table", "cycle_rule", "forced_cycle_table", "forcing_period_s"]
 
 FORCED_THRESHOLD_FRACTION = 0.10
 
@@ -100,3 +108,75 @@ def cycle_rule(summary) -> FrontRule:
     if math.isfinite(forcing_period_s(summary)):
         return FrontRule(threshold_fraction=FORCED_THRESHOLD_FRACTION)
     return FrontRule()
+
+
+def forced_cycle_table(fields, fronts: FrontAnalysis, persistence: int = 5) -> list[CycleRow]:
+    """One :class:`CycleRow` per period of a square-wave forcing (module docstring); falls
+    back to :func:`cycle_table` for any other run. ``fronts`` gives the bed bins and the
+    threshold rule's flowing amplitude."""
+    from .fronts import fit_front
+
+    try:
+        params = fields.summary["air"]["params"]
+    except (KeyError, TypeError):
+        return cycle_table(fronts)
+    if params.get("outlet_forcing") != "square" or not fields.opened:
+        return cycle_table(fronts)
+    period, duty = float(params["outlet_period_s"]), float(params["outlet_duty"])
+    phase = float(params.get("outlet_phase", 0.0))
+    t = fields.time_s
+    t_open = fields.outlet_open_time_s
+    # suction begins where (τ/T + phase) mod 1 passes duty, τ = t − t_open; and at the opening
+    # when the wave starts in suction
+    first = (duty - phase) % 1.0 * period
+    onsets = [t_open] if (phase % 1.0) >= duty else []
+    onsets += list(t_open + first + period * np.arange(0, int((t[-1] - t_open) / period) + 2))
+    onsets = sorted(o for o in set(onsets) if o < t[-1])
+    bins = fronts.bins
+    v = fields.grain_velocity_m_s[:, bins]
+    kernel = np.ones(fronts.rule.smoothing_samples) / fronts.rule.smoothing_samples
+    smooth = np.apply_along_axis(lambda x: np.convolve(x, kernel, mode="same"), 0, v)
+    after = t >= t_open
+    amplitude = float(np.percentile(smooth[after], 95)) if after.any() else 0.0
+    theta = FORCED_THRESHOLD_FRACTION * amplitude
+    z = fields.z_m[bins]
+    rows = []
+    for k, t0 in enumerate(onsets):
+        t1 = onsets[k + 1] if k + 1 < len(onsets) else t[-1]
+        injection = t0 + (1.0 - duty) * period
+        window = np.flatnonzero((t >= t0) & (t < t1))
+        start = np.full(bins.size, np.nan)
+        stop = np.full(bins.size, np.nan)
+        for j in range(bins.size):
+            sig = smooth[window, j]
+            on = np.flatnonzero(sig >= theta)
+            if on.size == 0:
+                continue
+            start[j] = t[window[on[0]]]
+            below = (sig < theta) & (t[window] >= max(injection, start[j]))
+            run = np.convolve(below, np.ones(persistence), mode="valid") >= persistence
+            hit = np.flatnonzero(run)
+            if hit.size:
+                stop[j] = t[window[hit[0]]]
+        if np.sum(np.isfinite(start)) < max(3, bins.size // 2):
+            continue
+        tf = stop - start
+        both = np.isfinite(tf)
+        depth, tf = z[both], tf[both]
+        q = max(1, depth.size // 4)
+        dt = float(np.median(np.diff(t)))
+        on_fit = fit_front("decompaction", k, z, start, 0.5 * fronts.rule.smoothing_samples * dt)
+        off_fit = fit_front("blockage", k, z, stop, 0.5 * fronts.rule.smoothing_samples * dt)
+        nan_ci = (math.nan, math.nan)
+        rows.append(CycleRow(
+            cycle=k, start_s=float(np.nanmin(start)), period_s=math.nan, depth_m=depth,
+            flow_time_s=tf,
+            flow_time_top_s=float(np.mean(tf[:q])) if tf.size else math.nan,
+            flow_time_bottom_s=float(np.mean(tf[-q:])) if tf.size else math.nan,
+            decompaction_m_s=on_fit.speed_m_s if on_fit else math.nan,
+            decompaction_ci_m_s=tuple(on_fit.speed_ci_m_s) if on_fit else nan_ci,
+            blockage_m_s=off_fit.speed_m_s if off_fit else math.nan,
+            blockage_ci_m_s=tuple(off_fit.speed_ci_m_s) if off_fit else nan_ci))
+    for i in range(len(rows) - 1):
+        rows[i] = dataclasses.replace(rows[i], period_s=rows[i + 1].start_s - rows[i].start_s)
+    return rows

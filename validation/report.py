@@ -32,7 +32,7 @@ from continuum.html import md_table as _md_table
 from .analysis import fronts_and_closure
 from .closure import ClosureResult, ClosureSettings, j_stability
 from .continuum_fit import ContinuumComparison, compare_with_continuum
-from .cycles import cycle_rule, cycle_table, forcing_period_s
+from .cycles import cycle_rule, forced_cycle_table, forcing_period_s
 from .fields import Fields, load_fields
 from .fronts import FrontAnalysis, FrontRule, detect_fronts
 from . import diagrams
@@ -454,13 +454,14 @@ def write_report(source, out: str | os.PathLike | None = None, *, analysis: RunA
     parts.append(img("fronts", "fronts"))
     forcing = forcing_period_s(fields.summary)
     rule = cycle_rule(fields.summary)
-    cycles = cycle_table(a.fronts if rule == a.fronts.rule else detect_fronts(fields, rule))
+    cycles = forced_cycle_table(fields, a.fronts if rule == a.fronts.rule
+                                else detect_fronts(fields, rule))
     parts.append("<h2 id='cycles'>Stop/start cycles</h2>")
     parts.append("<p class='note'>" + html.escape(
         f"{len(cycles)} cycle(s) detected; outlet forcing period "
         + (f"{forcing * 1e3:.4g} ms" if forcing == forcing else "none (not forced)")
-        + (f" (counted with a stop threshold at {rule.threshold_fraction:g} of the flowing "
-           "amplitude)" if forcing == forcing else "")
+        + (" (one cycle per forcing period; start and stop at 10 % of the flowing amplitude: "
+           "validation/cycles.py)" if forcing == forcing else "")
         + ". T_f = stop − start time of the bins both fronts crossed (upper / lower quarter "
           "of them); the period is start to next start (SPEC §2: T_f shorter near the top).")
         + "</p>")

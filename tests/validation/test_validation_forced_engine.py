@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from validation.closure import resample_uniform
-from validation.cycles import cycle_rule, cycle_table, forcing_period_s
+from validation.cycles import cycle_rule, forced_cycle_table, forcing_period_s
 from validation.fields import load_fields
 from validation.fronts import detect_fronts
 from validation.slabs import load_slabs
@@ -34,7 +34,8 @@ def test_forced_section_stops_and_restarts(tmp_path):
     run = tmp_path / "run"
     run_section(config_from_mapping(FORCED), run, cache_dir=tmp_path / "cache")
     fields = load_fields(run)
-    cycles = cycle_table(detect_fronts(resample_uniform(fields), cycle_rule(fields.summary)))
+    fields = resample_uniform(fields)
+    cycles = forced_cycle_table(fields, detect_fronts(fields, cycle_rule(fields.summary)))
     # two releases by suction, each ended by the injection that follows it
     stopped = [c for c in cycles if math.isfinite(c.blockage_m_s)]
     assert len(stopped) >= 2, [c.to_mapping() for c in cycles]
