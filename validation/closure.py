@@ -1090,7 +1090,7 @@ def opening_cycle(slabs, half_window: int, reference_samples: int) -> tuple:
         return ()
     p = np.asarray(slabs.outlet_pressure_pa, dtype=float)
     span = float(np.max(p) - np.min(p)) if p.size else 0.0
-    changes = np.flatnonzero(np.abs(np.diff(p)) > 0.25 * span)[1:] + 1 if span > 0 else []
+    changes = np.flatnonzero(np.abs(np.diff(p)) > 0.25 * span) + 1 if span > 0 else []
     changes = [c for c in changes if c > m0 + half_window]
     m1 = int(changes[0]) if changes else t.size
     return ((int(ref0), int(ref1), m0, m1),)
