@@ -417,12 +417,7 @@ class AirCoupling:
         self.gradient_pa_m = col.cell_pressure_gradient()
         a, b = bin_force_coefficients(self.c, self.v, self.gradient_pa_m, col.permeability_m2,
                                       p.viscosity_pa_s, p.c_floor)
-        if self.native_force:
-            out_a = engine.extract_fix_peratom(FIELD_FORCE_UP)
-            out_b = engine.extract_fix_peratom(FIELD_DRAG)
-        else:
-            out_a = engine.extract_fix_peratom_array(FIELD_EXPLICIT_FORCE, 3)[:, 2]
-            out_b = engine.extract_fix_peratom(FIELD_DRAG_COEFFICIENT)
+        out_a, out_b = self._force_fields(engine)
         # LIGGGHTS z up: F_z = −(A − B v_down) = −A − B v_z → a_up = −A.
         neg_a = -a
         if self._two_bins:
@@ -447,14 +442,18 @@ class AirCoupling:
             self.slabs.sample(time_s, engine, self.z_m, self.gradient_pa_m,
                               self._bead_force_up(engine), p_bot)
 
+    def _force_fields(self, engine):
+        """Views of the per-atom fields LIGGGHTS reads the air force from: (a, b), a the
+        explicit force (N, z up) and b the drag coefficient (N·s/m), of whichever fix."""
+        if self.native_force:
+            return (engine.extract_fix_peratom(FIELD_FORCE_UP),
+                    engine.extract_fix_peratom(FIELD_DRAG))
+        return (engine.extract_fix_peratom_array(FIELD_EXPLICIT_FORCE, 3)[:, 2],
+                engine.extract_fix_peratom(FIELD_DRAG_COEFFICIENT))
+
     def _bead_force_up(self, engine):
         """The air force LIGGGHTS applies to each local bead now, N, z up: a − b v_z."""
-        if self.native_force:
-            a = engine.extract_fix_peratom(FIELD_FORCE_UP)
-            b = engine.extract_fix_peratom(FIELD_DRAG)
-        else:
-            a = engine.extract_fix_peratom_array(FIELD_EXPLICIT_FORCE, 3)[:, 2]
-            b = engine.extract_fix_peratom(FIELD_DRAG_COEFFICIENT)
+        a, b = self._force_fields(engine)
         return a - b * engine.velocities()[:, 2]
 
     # ------------------------------------------------------------------ reporting

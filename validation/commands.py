@@ -162,8 +162,11 @@ def register(subparsers) -> None:
         "closure", help="J closure and front speeds of a coupled run",
         description="Measure J (SPEC §4.10) with its bootstrap interval and the decompaction / "
                     "blockage front speeds with their mass-balance check (SPEC §4.8) from "
-                    "RUN_DIR/fields.npz.")
-    p.add_argument("run_dir", metavar="RUN_DIR", help="run directory holding fields.npz")
+                    "RUN_DIR/fields.npz, and J from the release phases of RUN_DIR/slabs.npz "
+                    "when the run wrote it. On a batch directory: DIR/closure.html, J per "
+                    "point of the sweep with the seeds pooled.")
+    p.add_argument("run_dir", metavar="RUN_DIR",
+                   help="run directory holding fields.npz, or a granpipe batch directory")
     p.add_argument("--json", action="store_true", help="print one JSON object to stdout")
     p.add_argument("--window", type=int, default=11,
                    help="Savitzky–Golay window in samples for v and p (odd, ≥ 5; default 11)")
