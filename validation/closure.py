@@ -72,9 +72,8 @@ g_eff = g + F_air/M from the exact air force (``drive="force"``) or g − ∂p/�
 *Cycles.* A cycle is a maximal stretch in which some usable slab moves, |v| > 5 σ_v (gaps
 shorter than a window joined). Its rest reference H_ref,k is the mean spacing over up to
 ``reference_samples`` rest samples ending two windows before the first motion.
-When the outlet pressure is forced (``cycles="forcing"``, or ``"auto"`` on a record whose
-outlet pressure falls by more than half its range at least twice), the cycles are the
-forcing's instead: each starts at the outlet's opening or at a fall of the outlet pressure
+With ``cycles="forcing"`` (or ``"auto"`` on a record whose outlet pressure falls by more
+than half its range at least twice) the cycles are the forcing's instead: each starts at the outlet's opening or at a fall of the outlet pressure
 (suction begins: the drive steps up) and runs to the next such instant; its reference is
 the held state just before it, the ``reference_samples`` samples ending half a window
 before the step. Why: a forced column held by injection creeps (|v| of a few 5 σ_v while the
@@ -733,7 +732,7 @@ class ReleaseSettings:
     takeover_samples: int | None = None
     min_phase_samples: int = 5
     start_guard_samples: int | None = None
-    cycles: str = "auto"
+    cycles: str = "motion"
     phase_end: str = "rules"
     reference: str = "cycle"
     reference_samples: int = 10
