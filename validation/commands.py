@@ -72,21 +72,23 @@ def _campaign_closure(batch_dir) -> int:
     return 0
 
 
-def _slab_lines(run_dir) -> list[str]:
-    """The release-phase J of a run that wrote slabs.npz (validation/closure.py)."""
+def _slab_closure(run_dir):
+    """The release-phase J of a run that wrote slabs.npz (validation/closure.py): (lines to
+    print, mapping for --json)."""
     from continuum.validate import ParameterError
     from .closure import DEM_RELEASE_SETTINGS, slab_closure
     from .slabs import SlabsError
     try:
         r = slab_closure(run_dir, DEM_RELEASE_SETTINGS, keep_samples=False)
     except (ParameterError, SlabsError, ValueError) as err:
-        return [f"J from release phases (slabs): not extracted ({err})"]
+        return [f"J from release phases (slabs): not extracted ({err})"], {"error": str(err)}
     worst = min(r.dependence, key=lambda d: d.constancy.p_value
                 if d.constancy.p_value == d.constancy.p_value else 1.0)
     return [f"J from release phases (slabs) = {r.j_closure:.4g}  95% interval "
             f"[{r.j_ci[0]:.4g}, {r.j_ci[1]:.4g}]  R² linear / monotone = {r.r2:.3f} / "
             f"{r.r2_isotonic:.3f}  ({r.n_events} events, {r.n_phases} phases); strongest "
-            f"dependence of J: {worst.variable} (χ² p = {worst.constancy.p_value:.2g})"]
+            f"dependence of J: {worst.variable} (χ² p = {worst.constancy.p_value:.2g})"], \
+        r.to_mapping()
 
 
 def _closure(args) -> int:
@@ -114,6 +116,10 @@ def _closure(args) -> int:
     else:
         out["closure"] = None
         out["closure_error"] = str(found.closure_error)
+    from pathlib import Path
+    slab_lines = []
+    if (Path(args.run_dir) / "slabs.npz").exists():
+        slab_lines, out["release_closure"] = _slab_closure(args.run_dir)
     if args.json:
         print(json.dumps(_jsonable(out)))
         return 0
@@ -123,10 +129,8 @@ def _closure(args) -> int:
               f"  R² = {cl['r2']:.3f}  c_max = {cl['c_max']:.4f}  ({cl['n_samples']} samples)")
     else:
         print(f"J: not extracted ({out['closure_error']})")
-    from pathlib import Path
-    if (Path(args.run_dir) / "slabs.npz").exists():
-        for line in _slab_lines(args.run_dir):
-            print(line)
+    for line in slab_lines:
+        print(line)
     for kind in ("decompaction", "blockage"):
         for f in out["fronts"][kind]:
             lo, hi = f["speed_ci_m_s"]
@@ -179,8 +183,11 @@ def register(subparsers) -> None:
         "closure", help="J closure and front speeds of a coupled run",
         description="Measure J (SPEC §4.10) with its bootstrap interval and the decompaction / "
                     "blockage front speeds with their mass-balance check (SPEC §4.8) from "
-                    "RUN_DIR/fields.npz.")
-    p.add_argument("run_dir", metavar="RUN_DIR", help="run directory holding fields.npz")
+                    "RUN_DIR/fields.npz, and J from the release phases of RUN_DIR/slabs.npz "
+                    "when the run wrote it. On a batch directory: DIR/closure.html, J per "
+                    "point of the sweep with the seeds pooled.")
+    p.add_argument("run_dir", metavar="RUN_DIR",
+                   help="run directory holding fields.npz, or a granpipe batch directory")
     p.add_argument("--json", action="store_true", help="print one JSON object to stdout")
     p.add_argument("--window", type=int, default=11,
                    help="Savitzky–Golay window in samples for v and p (odd, ≥ 5; default 11)")
