@@ -42,11 +42,12 @@ import math
 from pathlib import Path
 
 from continuum.relations import GRAVITY_M_S2
+from continuum.validate import ParameterError
 from dem.config import SectionConfig
 from dem.geometry import (SectionLayout, cone_frustum_mesh, cone_height_m, cone_volume_m3,
                           disc_mesh, write_stl)
 
-__all__ = ["Deck", "build_deck", "section_layout", "bead_count", "CONE_FILE", "PLUG_FILE",
+__all__ = ["Deck", "build_deck", "section_layout", "check_column_fits", "bead_count", "CONE_FILE", "PLUG_FILE",
            "GRAVITY_FIX", "GRAVITY_M_S2"]
 
 CONE_FILE = "cone.stl"
@@ -387,3 +388,45 @@ def build_deck(cfg: SectionConfig, mesh_dir: str = ".") -> Deck:
         dt_s=dt, n_beads=n, layout=layout, _mesh_segments=g.mesh_segments,
         cohesion_on=tuple(cohesion_on), bulk_top_m=bulk_top, settle_ceiling_m=settle_ceiling,
         settle_top_velocity_m_s=min(SURFACE_SPEED_FACTOR * p.settle_velocity_m_s, MAX_SURFACE_SPEED_M_S))
+
+
+def check_column_fits(cfg: "SectionConfig", table: str, params, written=(),
+                      what: str = "column") -> None:
+    """Cross-checks of a binned-column extension (``params``, parsed from ``[table]``) against
+    the section, before any run starts; the application calls it with its own tables (dem
+    names none). Reads, where ``params`` has them:
+
+    - ``bin_width_m`` at most the column: the column must hold at least one bin;
+    - ``sample_interval_s``, when the user's file sets it (``written``: the keys the file
+      writes in ``[table]``; a round trip through ``to_mapping`` writes every key), at most
+      the run's static + flow + blocked time when that is > 0: a longer interval records
+      nothing after the start (a default is left to short test runs);
+    - every ``probe_depths_m`` / ``slice_depths_m`` inside the column, [0, L].
+
+    The column runs from the section top down to the cone top, or to the aperture (z = 0)
+    with ``column_bottom = "aperture"``; L from dem's layout.
+    """
+    layout = section_layout(cfg)
+    bottom = 0.0 if getattr(params, "column_bottom", None) == "aperture" else layout.z_cone_top_m
+    length = float(layout.z_section_top_m - bottom)
+    width = getattr(params, "bin_width_m", None)
+    if isinstance(width, (int, float)) and width > length:
+        raise ParameterError(f"{table}.bin_width_m", width,
+                             f"<= the {what}, {length:.6g} m (section top to its bottom)",
+                             f"is wider than the {what}")
+    p = cfg.protocol
+    run_s = p.static_s + p.flow_s + p.blocked_s
+    interval = getattr(params, "sample_interval_s", None)
+    if ("sample_interval_s" in written and isinstance(interval, (int, float)) and run_s > 0
+            and interval > run_s):
+        raise ParameterError(f"{table}.sample_interval_s", interval,
+                             f"<= the run after settling, static_s + flow_s + blocked_s = {run_s:g} s",
+                             "is longer than the run")
+    for key in ("probe_depths_m", "slice_depths_m"):
+        depths = getattr(params, key, None) or ()
+        for d in depths:
+            if not 0.0 <= d <= length:
+                raise ParameterError(f"{table}.{key}", list(depths),
+                                     f"depths in [0, {length:.6g}] m (below the section top, above "
+                                     "the column's bottom)",
+                                     f"has {d:g} m outside the {what}")

@@ -42,7 +42,7 @@ def _parsers() -> dict:
 
 def config_from_mapping(data, load_extensions: bool = True, written=None):
     """A :class:`dem.config.SectionConfig` with every table granpipe knows (dem's + ``[air]``),
-    the ``[air]`` column checked against the section (:func:`dem.config.check_column_fits`;
+    the ``[air]`` column checked against the section (:func:`dem.deck.check_column_fits`;
     ``written``: table → the keys the user's file sets)."""
     from dem import config
 
@@ -50,7 +50,8 @@ def config_from_mapping(data, load_extensions: bool = True, written=None):
                                      extension_parsers=_parsers())
     air = cfg.extension("air")
     if load_extensions and air is not None:
-        config.check_column_fits(cfg, "air", air, (written or {}).get("air", ()), "air column")
+        from dem.deck import check_column_fits
+        check_column_fits(cfg, "air", air, (written or {}).get("air", ()), "air column")
     return cfg
 
 
