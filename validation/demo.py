@@ -15,11 +15,10 @@ Built-in default (≤ 10 minutes on 2 cores, cold cache): an 8 mm section (≈ 1
 (sjkr 4e3 J/m³, the humidity knob: dem/config.py) and the real Carman–Kozeny permeability.
 The outlet pressure is a square wave of period 40 ms: −40 Pa (suction) for 20 ms, then
 +120 Pa (injection) for 20 ms, five periods. Why these values: +120 Pa over the 9.3 mm air
-column is a gradient that nearly carries the beads' weight (g_eff ≈ 1 m/s²), which stops the
-flow; without cohesion the held column keeps creeping at a few mm/s, and a cohesion of
-1.5e4 J/m³ holds it even under suction. Each suction then restarts the column: a
-decompaction front runs up, the grains flow for T_f, and the next injection sends a blockage
-front up.
+column is a gradient that nearly carries the beads' weight, which stops the flow without
+lifting the column; the cohesion is the weakest that holds the stopped column, and weak
+enough that the suction restarts it (the README's table of forcings and cohesions). Each
+suction then restarts the column, and the next injection stops it again.
 """
 from __future__ import annotations
 
