@@ -62,8 +62,9 @@ from pathlib import Path
 
 import numpy as np
 
-from continuum.relations import (PARTICLE_FRACTION_CAP, carman_kozeny_permeability,
-                                 mixture_sound_speed, pressure_diffusivity)
+from continuum.relations import (GRAVITY_M_S2, PARTICLE_FRACTION_CAP,
+                                 carman_kozeny_permeability, mixture_sound_speed,
+                                 pressure_diffusivity)
 from coupling.air import AirColumn, permeability_per_bin
 from coupling.binning import (bin_averages, bin_particles_and_faces, bin_particles_general,
                               max_two_bins, split_to_particles, split_to_particles_general)
@@ -482,8 +483,6 @@ class AirCoupling:
         }
 
     def slab_scalars(self) -> dict:
-        from dem.deck import GRAVITY_M_S2
-
         return {"outlet_open_time_s": self.outlet_open_time_s,
                 "outlet_close_time_s": self.outlet_close_time_s, "p0_pa": self.params.p0_pa,
                 "tube_radius_m": self.tube_radius_m,
