@@ -76,13 +76,14 @@ class SlabRecorder:
             image = np.asarray(engine.allreduce_sum(image))
         self.slab_of_id = np.rint(slab_plus_one).astype(np.int64) - 1
         self.image_of_id = np.rint(image).astype(np.int64)
-        volume = self._sums(engine, (4.0 / 3.0) * np.pi * engine.radii() ** 3, slab)
+        bead_volume = (4.0 / 3.0) * np.pi * engine.radii() ** 3
+        volume = self._sums(engine, bead_volume, slab)
         mass = self._sums(engine, engine.masses(), slab)
         self.tag_time_s = float(time_s)
         self.volume_m3 = volume
         self.mass_kg = mass
         self.count_at_tag = np.rint(self._sums(engine, np.ones(slab.size), slab)).astype(np.int64)
-        depth_sum = self._sums(engine, (4.0 / 3.0) * np.pi * engine.radii() ** 3 * depth, slab)
+        depth_sum = self._sums(engine, bead_volume * depth, slab)
         self.reference_depth_m = depth_sum / np.where(volume > 0, volume, 1.0)
         self.reference_fraction = np.interp(self.reference_depth_m, np.asarray(bin_depth_m),
                                             np.asarray(bin_fraction))
