@@ -129,6 +129,19 @@ same smoothing time), slab width ×2 (adjacent slabs merged), two disjoint halve
 runs (or alternate cycles of one run). Form (:func:`j_dependence`): J in quantile bins of the
 drive g_eff, the velocity, the deficit and the phase progress, with a χ² of constancy and
 a weighted trend — a J that depends on the drive, the velocity or the phase shows here.
+
+Locality
+--------
+The closure is local: a slab's acceleration answers to its own deficit. In a section shorter
+than a few Janssen lengths R/(2μK) the wall carries the column's weight and redistributes
+it, so a slab may answer to the dilation around it instead. ``deficit_length_m`` ℓ tests
+this: each slab's deficit becomes its exp(−|Δz|/ℓ)-weighted average over the usable slabs at
+the same instant (:func:`nonlocal_deficit`), and everything else is unchanged.
+:func:`locality_profile` fits J at several ℓ on groups of runs that differ in section length.
+A local closure gives one J for every length at ℓ = 0; a non-local one gives J that falls
+with the section at ℓ = 0 and agree at its own ℓ, where the held-out R² is also largest.
+Why held-out R² to choose ℓ: it compares the forms on release events the fit has not seen,
+so a larger family cannot win by fitting noise; agreement across lengths is then the test.
 """
 
 from __future__ import annotations
@@ -156,7 +169,8 @@ __all__ = ["ClosureSettings", "ClosureResult", "extract_closure", "isotonic_regr
            "CampaignClosure", "release_samples", "moving_samples", "release_mask",
            "fit_release", "isotonic_closure", "j_dependence", "slab_closure",
            "pooled_slab_regression", "slab_stability", "campaign_closure", "forcing_cycles",
-           "opening_cycle", "DEM_RELEASE_SETTINGS"]
+           "opening_cycle", "DEM_RELEASE_SETTINGS", "nonlocal_deficit", "LocalityGroup",
+           "LocalityRow", "LocalityProfile", "locality_profile"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -723,6 +737,10 @@ class ReleaseSettings:
         g_eff from the exact air force on the slab's beads, or from ∂p/∂z at the centroid.
     interval : {"studentized", "percentile"}
         Bootstrap interval over release events.
+    deficit_length_m : float
+        0 for the paper's local closure. A positive ℓ replaces each slab's deficit by its
+        average over the slabs around it at the same instant, weighted by exp(−|Δz|/ℓ)
+        (:func:`nonlocal_deficit`; module docstring, "Locality").
     """
 
     window_samples: int = 7
@@ -742,11 +760,13 @@ class ReleaseSettings:
     n_bootstrap: int = 2000
     confidence: float = 0.95
     seed: int = 0
+    deficit_length_m: float = 0.0
 
     def __post_init__(self):
         require_range("window_samples", self.window_samples, 5, 10_001)
         if self.window_samples % 2 == 0:
             raise ParameterError("window_samples", self.window_samples, "an odd integer ≥ 5")
+        require_range("deficit_length_m", self.deficit_length_m, 0.0, 10.0)
         require_range("guard_samples", self.guard_samples, 0, 10_000)
         require_range("rest_sigma", self.rest_sigma, 1.0, 100.0)
         require_range("stop_fraction", self.stop_fraction, 0.0, 0.9)
@@ -1032,6 +1052,8 @@ def _slab_terms(slabs, settings: ReleaseSettings, window: int | None = None,
             ref = tag_ref
         stop = cycles[i + 1][0] if i + 1 < len(cycles) else slabs.nt
         d[r0:stop] = slabs.reference_fraction[None, :] * (1.0 - ref[None, :] / H[r0:stop])
+    if settings.deficit_length_m > 0:
+        d = nonlocal_deficit(d, z_s, ok, settings.deficit_length_m)
     rest_d = [d[r0:r1][ok[r0:r1]] for r0, r1, _, _ in cycles]
     rest_d = np.concatenate(rest_d) if rest_d else np.zeros(0)
     rest_d = rest_d[np.isfinite(rest_d)]
@@ -1045,6 +1067,43 @@ def _slab_terms(slabs, settings: ReleaseSettings, window: int | None = None,
     g = sg(g, w, 2, axis=0, mode="interp")
     return _Terms(v=v_s, a=a, d=d, g=g, usable=ok, cycles=cycles, sigma_v=sigma_v,
                   sigma_a=sigma_a, v_on=v_on, sigma_d=sigma_d, skipped=skipped)
+
+
+@njit(cache=True)
+def _nonlocal_deficit_kernel(d, z, usable, length):
+    nt, ns = d.shape
+    out = np.full((nt, ns), np.nan)
+    for i in range(nt):
+        for k in range(ns):
+            if not usable[i, k] or not np.isfinite(d[i, k]):
+                continue
+            num = 0.0
+            den = 0.0
+            for j in range(ns):
+                if usable[i, j] and np.isfinite(d[i, j]):
+                    w = math.exp(-abs(z[i, j] - z[i, k]) / length)
+                    num += w * d[i, j]
+                    den += w
+            out[i, k] = num / den
+    return out
+
+
+def nonlocal_deficit(deficit, depth_m, usable, length_m: float) -> np.ndarray:
+    """Each slab's deficit averaged over the usable slabs at the same instant with weights
+    exp(−|z_j − z_k|/ℓ), normalised over the slabs present (a slab near an end of the column
+    averages over one side only). ℓ → 0 returns the local deficit; NaN where the slab is not
+    usable or has no deficit.
+
+    Parameters
+    ----------
+    deficit, depth_m, usable : (nt, ns) arrays
+        c_max − c per slab, centroid depth in m, and where the slab may be used.
+    length_m : float
+        ℓ, m (> 0).
+    """
+    return _nonlocal_deficit_kernel(np.asarray(deficit, dtype=np.float64),
+                                    np.asarray(depth_m, dtype=np.float64),
+                                    np.asarray(usable, dtype=np.bool_), float(length_m))
 
 
 def forcing_cycles(slabs, half_window: int, reference_samples: int) -> tuple:
@@ -1839,3 +1898,97 @@ def campaign_closure(points, settings: ReleaseSettings = ReleaseSettings()
             out.append(CampaignPoint(dict(params), tuple(getattr(r, "source", r)
                                                          for r in runs), None, str(err)))
     return CampaignClosure(tuple(out))
+
+
+# ---------------------------------------------------------------------------- locality
+@dataclasses.dataclass(frozen=True)
+class LocalityGroup:
+    """One group's J (its runs pooled, :func:`slab_closure`) at one deficit length."""
+
+    label: str
+    j_closure: float
+    j_se: float
+    j_ci: tuple
+    n_events: int
+    r2: float
+
+    def to_mapping(self) -> dict:
+        return _mapping(self)
+
+
+@dataclasses.dataclass(frozen=True)
+class LocalityRow:
+    """J of every group (e.g. each section length) at one deficit length ℓ."""
+
+    deficit_length_m: float
+    groups: tuple            # LocalityGroup per group
+    across_groups: ConsistencyTest
+    pooled_j: float
+    r2: float                # pooled, in-sample
+    r2_cv: float             # pooled, held-out events
+
+    def to_mapping(self) -> dict:
+        return _mapping(self)
+
+
+@dataclasses.dataclass(frozen=True)
+class LocalityProfile:
+    """J against the deficit length ℓ, per group (:func:`locality_profile`)."""
+
+    rows: tuple
+
+    @property
+    def best_fit(self) -> LocalityRow:
+        """The ℓ that predicts held-out release events best."""
+        finite = [r for r in self.rows if math.isfinite(r.r2_cv)]
+        return max(finite or self.rows, key=lambda r: r.r2_cv)
+
+    @property
+    def most_consistent(self) -> LocalityRow:
+        """The ℓ at which the groups' J agree best (largest χ² p)."""
+        return max(self.rows, key=lambda r: r.across_groups.p_value)
+
+    def to_mapping(self) -> dict:
+        return {"rows": [r.to_mapping() for r in self.rows],
+                "best_fit_length_m": self.best_fit.deficit_length_m,
+                "most_consistent_length_m": self.most_consistent.deficit_length_m}
+
+
+def locality_profile(groups, lengths_m=(0.0, 1e-3, 2e-3, 4e-3, 8e-3, 16e-3, 1.0),
+                     settings: ReleaseSettings = DEM_RELEASE_SETTINGS) -> LocalityProfile:
+    """Is the closure local? J of each group of runs against the deficit length ℓ.
+
+    A local closure has one J for every section length at ℓ = 0. If J instead depends on
+    the section (the deficit a slab responds to is spread over a length set by the wall's
+    stress screening), some ℓ > 0 brings the groups' J together: that ℓ, and whether it also
+    predicts held-out release events better than ℓ = 0, is the evidence for a non-local form
+    (module docstring, "Locality").
+
+    Parameters
+    ----------
+    groups : sequence of (label, runs)
+        e.g. ``[("8 mm", [run_a, run_b]), ("16 mm", [run_c])]``.
+    lengths_m : sequence of float
+        ℓ values, m; 0 is the local closure, a length much longer than the section averages
+        the deficit over the whole column.
+    """
+    groups = [(str(label), _as_slabs_list(runs)) for label, runs in groups]
+    rows = []
+    for ell in lengths_m:
+        st = dataclasses.replace(settings, deficit_length_m=float(ell))
+        per_group, parts = [], []
+        for g, (label, slabs_list) in enumerate(groups):
+            res = slab_closure(slabs_list, st, keep_samples=True)
+            per_group.append(LocalityGroup(label, res.j_closure, res.j_se, res.j_ci,
+                                           res.n_events, res.r2))
+            parts.append(res.samples)
+        pooled = ReleaseSamples.concatenate(parts)
+        num, den = _group_sums(pooled, pooled.event)
+        j_pool = _ratio_se(num, den)[0]
+        a, X = pooled.acceleration_m_s2, pooled.regressor_m_s2
+        sst = float(np.sum((a - a.mean()) ** 2))
+        r2 = 1.0 - float(np.sum((a - j_pool * X) ** 2)) / sst if sst > 0 else math.nan
+        cv, _ = _cv_r2(pooled)
+        test = _chi2([p.j_closure for p in per_group], [p.j_se for p in per_group], j_pool)
+        rows.append(LocalityRow(float(ell), tuple(per_group), test, float(j_pool), r2, cv))
+    return LocalityProfile(tuple(rows))

@@ -32,7 +32,9 @@ is a *piston* standing for the outlet: its motion is prescribed. Each cycle c:
    without bound (the upper slabs, whose deficit the lower ones have opened, outrun them); with it a
    slab saturates at v − V_out ≈ ρ c g_eff K/(η_a (1 − c)), a few cm/s, as in the DEM.
    (``deficit_power`` n ≠ 1 replaces J d by J d₀ (d/d₀)ⁿ: a closure of another form, for
-   testing that the estimator shows a wrong form.)
+   testing that the estimator shows a wrong form. ``deficit_length_m`` ℓ > 0 replaces each
+   slab's deficit by its exp(−|Δz|/ℓ)-weighted average over the inner slabs: a non-local
+   closure, for testing :func:`validation.closure.locality_profile`.)
 2. **Closure not obeyed.** A slab leaves the closure when its speed stops growing (a ≤ 0 once
    it moves), or for every slab at the cycle's take-over time t_o,c + τ_c (the outlet takes
    over before the speed peaks). It then runs one of the two regimes the DEM shows that the
@@ -86,6 +88,7 @@ class SyntheticSlabParams:
     j_closure: float = 450.0
     deficit_power: float = 1.0          # n ≠ 1: a = J d₀ (d/d₀)ⁿ g_eff, not the J closure
     deficit_scale: float = 0.005        # d₀
+    deficit_length_m: float = 0.0       # ℓ > 0: the non-local closure (module docstring)
     c_ref: float = 0.60
     c_ref_spread: float = 0.004         # std of the frozen slab-to-slab packing structure
     n_cycles: int = 10
@@ -131,6 +134,7 @@ class SyntheticSlabParams:
         require_range("front_speed_m_s", self.front_speed_m_s, 0.0, None)
         require_range("deficit_power", self.deficit_power, 0.25, 4.0)
         require_positive("deficit_scale", self.deficit_scale)
+        require_range("deficit_length_m", self.deficit_length_m, 0.0, 10.0)
         require_range("n_cycles", self.n_cycles, 1, 1000)
         require_range("c_ref", self.c_ref, 0.3, 0.74)
         require_range("c_ref_spread", self.c_ref_spread, 0.0, 0.05)
@@ -230,6 +234,13 @@ def _integrate(params: SyntheticSlabParams):
         pz = (p_out - p.p0_pa) / p.suction_length_m * np.exp(-(L - z) / p.suction_length_m) \
             + p.darcy_resistance_pa_s_m2 * (1.0 - c) * (v - v_piston)
         g_eff = g - pz / (rho * c)
+        if p.deficit_length_m > 0:
+            # the average over the inner slabs still in the tube, with both neighbours:
+            # the slabs the estimator can use
+            inner = np.zeros(ns, dtype=bool)
+            inner[1:-1] = z[2:] <= L
+            wgt = np.exp(-np.abs(z[:, None] - z[None, inner]) / p.deficit_length_m)
+            deficit = wgt @ deficit[inner] / wgt.sum(axis=1)
         if p.deficit_power == 1.0:
             a = J * deficit * g_eff
         else:       # a closure of another form: J d₀ (d/d₀)^n g_eff
