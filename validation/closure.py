@@ -170,7 +170,7 @@ __all__ = ["ClosureSettings", "ClosureResult", "extract_closure", "isotonic_regr
            "fit_release", "isotonic_closure", "j_dependence", "slab_closure",
            "pooled_slab_regression", "slab_stability", "campaign_closure", "forcing_cycles",
            "opening_cycle", "DEM_RELEASE_SETTINGS", "nonlocal_deficit", "LocalityGroup",
-           "LocalityRow", "LocalityProfile", "locality_profile"]
+           "LocalityRow", "LocalityProfile", "locality_profile", "PowerLaw"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -1845,17 +1845,35 @@ def slab_stability(runs, settings: ReleaseSettings = ReleaseSettings(),
 # ---------------------------------------------------------------------------- campaign
 @dataclasses.dataclass(frozen=True)
 class CampaignPoint:
-    """One point of a sweep: its parameter values, runs and pooled J."""
+    """One point of a sweep: its parameter values, runs, pooled J and its stability."""
 
     parameters: dict
     runs: tuple
     result: SlabClosureResult | None
     error: str = ""
+    stability: SlabStability | None = None
 
     def to_mapping(self) -> dict:
         return {"parameters": _mapping(self.parameters), "runs": [str(r) for r in self.runs],
                 "result": self.result.to_mapping() if self.result else None,
+                "stability": self.stability.to_mapping() if self.stability else None,
                 "error": self.error}
+
+
+@dataclasses.dataclass(frozen=True)
+class PowerLaw:
+    """J = A x^β fitted on a campaign axis, and its value at ``x_target`` (95 % interval)."""
+
+    parameter: str
+    exponent: float
+    exponent_se: float
+    x_target: float
+    j_target: float
+    j_target_ci: tuple
+    n_points: int
+
+    def to_mapping(self) -> dict:
+        return _mapping(self)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -1867,17 +1885,62 @@ class CampaignClosure:
     def to_mapping(self) -> dict:
         return {"points": [p.to_mapping() for p in self.points]}
 
-    def table(self, parameter: str):
-        """(value, J, CI low, CI high) rows of the points that have ``parameter``."""
-        out = []
-        for p in self.points:
-            if parameter in p.parameters and p.result is not None:
-                out.append((p.parameters[parameter], p.result.j_closure, *p.result.j_ci))
+    def base_values(self) -> dict:
+        """Each parameter's most common value over the points: the base of a star design."""
+        out = {}
+        names = {k for p in self.points for k in p.parameters}
+        for k in sorted(names):
+            vals = [repr(p.parameters[k]) for p in self.points if k in p.parameters]
+            best = max(set(vals), key=vals.count)
+            out[k] = next(p.parameters[k] for p in self.points
+                          if k in p.parameters and repr(p.parameters[k]) == best)
         return out
 
+    def axis(self, parameter: str) -> tuple:
+        """The points along ``parameter``: those whose other parameters all take their base
+        value (every point with ``parameter`` in a full grid of one parameter)."""
+        base = self.base_values()
+        return tuple(p for p in self.points if parameter in p.parameters and all(
+            repr(v) == repr(base[k]) for k, v in p.parameters.items() if k != parameter))
 
-def campaign_closure(points, settings: ReleaseSettings = ReleaseSettings()
-                     ) -> CampaignClosure:
+    def table(self, parameter: str):
+        """(value, J, CI low, CI high) rows of the points along ``parameter``."""
+        return [(p.parameters[parameter], p.result.j_closure, *p.result.j_ci)
+                for p in self.axis(parameter) if p.result is not None]
+
+    def power_law(self, parameter: str, x_target: float) -> PowerLaw | None:
+        """Weighted least squares of ln J on ln x along ``parameter`` (weights from each
+        point's interval in ln J), extrapolated to ``x_target`` with the fit's covariance.
+        None with fewer than 3 points with J > 0."""
+        rows = [r for r in self.table(parameter)
+                if float(r[0]) > 0 and r[1] > 0 and r[2] > 0 and math.isfinite(r[3])]
+        if len(rows) < 3:
+            return None
+        x = np.log([float(r[0]) for r in rows])
+        y = np.log([r[1] for r in rows])
+        z = _z_value(0.95)
+        s = np.array([(math.log(r[3]) - math.log(r[2])) / (2 * z) for r in rows])
+        A = np.column_stack([np.ones_like(x), x]) / s[:, None]
+        coef, *_ = np.linalg.lstsq(A, y / s, rcond=None)
+        cov = np.linalg.inv(A.T @ A)
+        resid = (y - coef[0] - coef[1] * x) / s
+        dof = len(rows) - 2
+        scale = max(1.0, float(resid @ resid) / dof) if dof > 0 else 1.0   # overdispersion
+        cov = cov * scale
+        u = np.array([1.0, math.log(x_target)])
+        mu, se = float(u @ coef), math.sqrt(float(u @ cov @ u))
+        return PowerLaw(parameter, float(coef[1]), math.sqrt(float(cov[1, 1])),
+                        float(x_target), math.exp(mu),
+                        (math.exp(mu - z * se), math.exp(mu + z * se)), len(rows))
+
+
+def _z_value(confidence: float) -> float:
+    from scipy.stats import norm
+    return float(norm.ppf(0.5 + 0.5 * confidence))
+
+
+def campaign_closure(points, settings: ReleaseSettings = ReleaseSettings(),
+                     stability: bool = False) -> CampaignClosure:
     """Pool the runs of every campaign point.
 
     Parameters
@@ -1886,17 +1949,24 @@ def campaign_closure(points, settings: ReleaseSettings = ReleaseSettings()
         Parameter values (e.g. ``{"youngs_modulus_pa": 1e7}``) and the run directories (or
         Slabs) measured at them. A point whose runs cannot be read or have no release
         phases is kept with its ``error``.
+    stability : bool
+        Also compute each point's :func:`slab_stability` (stride ×2, slab width ×2, halves
+        of its runs).
     """
     out = []
     for params, runs in points:
         runs = tuple(runs)
+        names = tuple(getattr(r, "source", r) for r in runs)
         try:
-            res = slab_closure(list(runs), settings, keep_samples=False)
-            out.append(CampaignPoint(dict(params), tuple(getattr(r, "source", r) for r in runs),
-                                     res))
+            res = slab_closure(list(runs), settings, keep_samples=stability)
         except (ParameterError, ValueError) as err:
-            out.append(CampaignPoint(dict(params), tuple(getattr(r, "source", r)
-                                                         for r in runs), None, str(err)))
+            out.append(CampaignPoint(dict(params), names, None, str(err)))
+            continue
+        stab = None
+        if stability:
+            stab = slab_stability(list(runs), settings, baseline=res)
+            res = dataclasses.replace(res, samples=None, alt_samples=None)
+        out.append(CampaignPoint(dict(params), names, res, stability=stab))
     return CampaignClosure(tuple(out))
 
 

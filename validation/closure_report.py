@@ -7,8 +7,9 @@ Two pages:
   the same slabs beside it, for contrast), J per cycle and per run with their intervals, the
   χ² consistency tests, the stability table (time stride ×2, slab width ×2, two halves),
   and J against the drive, the velocity, the deficit and the phase progress.
-* :func:`write_campaign_report` — a sweep: J against a swept parameter (Young's modulus,
-  cohesion, packing …) with intervals, from a table of (parameter values, run dirs).
+* :func:`write_campaign_report` — a sweep: J against each swept parameter (Young's modulus,
+  cohesion, packing …) with intervals, a power law in E extrapolated to glass, the locality
+  profile when the section length is swept, stability and per-run tables.
 
 Figures are matplotlib (Agg) PNGs embedded as base64: the page references nothing outside
 itself. Writes are atomic.
@@ -30,12 +31,12 @@ import numpy as np  # noqa: E402
 
 from continuum.files import atomic_write_text  # noqa: E402
 
-from .closure import (CampaignClosure, ReleaseSettings, SlabClosureResult,  # noqa: E402
-                      SlabStability, campaign_closure, pooled_slab_regression, slab_closure,
-                      slab_stability)
+from .closure import (CampaignClosure, LocalityProfile, ReleaseSettings,  # noqa: E402
+                      SlabClosureResult, SlabStability, campaign_closure, locality_profile,
+                      pooled_slab_regression, slab_closure, slab_stability)
 
 __all__ = ["write_closure_report", "write_campaign_report", "closure_figures",
-           "campaign_figure"]
+           "campaign_figure", "locality_figure"]
 
 _CSS = """body{font-family:sans-serif;max-width:1150px;margin:1em auto;color:#222}
 table{border-collapse:collapse;margin:.5em 0 1.2em}td,th{border:1px solid #bbb;
@@ -349,10 +350,77 @@ def write_closure_report(runs, out: str | os.PathLike,
     return atomic_write_text(Path(out), "\n".join(parts))
 
 
+def locality_figure(profile: LocalityProfile) -> str:
+    """J of each group and the held-out R² against the deficit length ℓ, base64 PNG."""
+    rows = profile.rows
+    ell = np.array([r.deficit_length_m for r in rows])
+    # ℓ = 0 (the local closure) drawn at a tenth of the smallest positive ℓ
+    pos = ell[ell > 0]
+    x = np.where(ell > 0, ell, (pos.min() / 10 if pos.size else 1e-4)) * 1e3
+    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(11, 4))
+    for g in range(len(rows[0].groups)):
+        j = np.array([r.groups[g].j_closure for r in rows])
+        lo = np.array([r.groups[g].j_ci[0] for r in rows])
+        hi = np.array([r.groups[g].j_ci[1] for r in rows])
+        ax.errorbar(x * (1 + 0.04 * g), j, yerr=[np.nan_to_num(j - lo), np.nan_to_num(hi - j)],
+                    fmt="o-", capsize=3, label=rows[0].groups[g].label)
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("deficit length ℓ [mm] (leftmost: ℓ = 0, local)")
+    ax.set_ylabel("J")
+    ax.legend()
+    ax.set_title("J per group against ℓ")
+    ax2.plot(x, [r.r2_cv for r in rows], "o-", label="held-out R²")
+    ax2.plot(x, [r.r2 for r in rows], "s--", label="R²")
+    ax2.set_xscale("log")
+    ax2.set_xlabel("deficit length ℓ [mm]")
+    ax2.set_ylabel("R² (all groups pooled)")
+    ax2.legend()
+    ax2.set_title("Which ℓ predicts the releases")
+    fig.tight_layout()
+    return _png(fig)
+
+
+def _locality_section(profile: LocalityProfile, label: str) -> list:
+    best = profile.best_fit
+    local = next((r for r in profile.rows if r.deficit_length_m == 0.0), profile.rows[0])
+    rows = []
+    for r in profile.rows:
+        rows.append([_fmt(1e3 * r.deficit_length_m, 3)]
+                    + [f"{_fmt(g.j_closure)} {_ci(g.j_ci)}" for g in r.groups]
+                    + [_fmt(r.across_groups.p_value, 3), _fmt(r.r2, 3), _fmt(r.r2_cv, 3)])
+    agree = best.across_groups.p_value > 0.05
+    verdict = (f'<p class="{"ok" if agree else "warn"}">Best held-out R² at ℓ = '
+               f'{_fmt(1e3 * best.deficit_length_m, 3)} mm ({_fmt(best.r2_cv, 3)}, against '
+               f'{_fmt(local.r2_cv, 3)} for the local closure); there the groups\' J '
+               + ("agree" if agree else "still disagree")
+               + f' (χ² p = {_fmt(best.across_groups.p_value, 3)}); at ℓ = 0 p = '
+               f'{_fmt(local.across_groups.p_value, 3)}.</p>')
+    return [f'<section id="locality"><h2>Locality: J against the deficit length, by '
+            f'{html.escape(label)}</h2>',
+            '<p class="note">Each slab\'s deficit replaced by its exp(−|Δz|/ℓ) average over '
+            'the slabs around it (validation/closure.py, "Locality"). A local closure gives '
+            'one J for every group at ℓ = 0; a non-local one, at its own ℓ, where the '
+            'held-out R² is also largest.</p>', verdict,
+            _img(locality_figure(profile), "J against the deficit length"),
+            _table(rows, ("ℓ [mm]", *(g.label for g in best.groups),
+                          "groups χ² p", "R²", "held-out R²")), "</section>"]
+
+
+# Where a power law in a parameter is extrapolated to: the paper's glass beads.
+EXTRAPOLATE = {"material.youngs_modulus_pa": (6.0e10, "glass, E ≈ 6e10 Pa; the paper's J "
+                                              "is 450")}
+LOCALITY_PARAMETER = "geometry.section_length_m"
+
+
 def write_campaign_report(points, out: str | os.PathLike,
                           settings: ReleaseSettings = ReleaseSettings(), *,
-                          parameters=None, title: str = "J across a campaign") -> Path:
-    """Write the campaign page: J against each swept parameter, with intervals.
+                          parameters=None, title: str = "J across a campaign",
+                          stability: bool = True) -> Path:
+    """Write the campaign page: J against each swept parameter with intervals (in a star
+    design, along each parameter with the others at their base value), a power law in the
+    Young's modulus extrapolated to glass, the locality profile when the section length is
+    swept, each point's stability table and the per-run table.
 
     Parameters
     ----------
@@ -360,8 +428,11 @@ def write_campaign_report(points, out: str | os.PathLike,
         Parameter values of each point (e.g. ``{"youngs_modulus_pa": 1e7}``) and its runs.
     parameters : sequence of str, optional
         Parameters to plot J against (default: every parameter that takes ≥ 2 values).
+    stability : bool
+        Compute each point's stability (stride ×2, slab width ×2, halves of its runs).
     """
-    camp = campaign_closure(points, settings)
+    points = [(dict(p), list(r)) for p, r in points]
+    camp = campaign_closure(points, settings, stability=stability)
     names = []
     for p in camp.points:
         names += [k for k in p.parameters if k not in names]
@@ -372,20 +443,79 @@ def write_campaign_report(points, out: str | os.PathLike,
     parts = [f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>{html.escape(title)}"
              f"</title><style>{_CSS}</style></head><body><h1>{html.escape(title)}</h1>",
              '<p class="note">Each point pools the release phases of its runs '
-             '(validation/closure.py); intervals resample whole release events.</p>']
+             '(validation/closure.py); intervals resample whole release events. Along each '
+             'parameter the other parameters are held at their base value (the most common '
+             'one).</p>']
     for name in parameters:
         parts += [f'<section id="sweep-{html.escape(name)}"><h2>J against '
                   f'{html.escape(name)}</h2>', _img(campaign_figure(camp, name),
-                                                    f"J against {name}"), "</section>"]
+                                                    f"J against {name}")]
+        if name in EXTRAPOLATE:
+            law = camp.power_law(name, EXTRAPOLATE[name][0])
+            if law is not None:
+                parts.append(f'<p>J ∝ x^β with β = {_fmt(law.exponent, 3)} ± '
+                             f'{_fmt(law.exponent_se, 2)} ({law.n_points} points, weighted '
+                             f'least squares of ln J on ln x); at x = {_fmt(law.x_target)} '
+                             f'({html.escape(EXTRAPOLATE[name][1])}): J ≈ '
+                             f'{_fmt(law.j_target, 3)} {_ci(law.j_target_ci)}.</p>')
+        parts.append("</section>")
+    if LOCALITY_PARAMETER in parameters:
+        others = [k for k in names if k != LOCALITY_PARAMETER]
+        by_rest = {}
+        for p, (params, runs) in zip(camp.points, points):
+            if p.result is None or LOCALITY_PARAMETER not in params:
+                continue
+            key = tuple(repr(params.get(k)) for k in others)
+            by_rest.setdefault(key, []).append(
+                (f"{_fmt(1e3 * float(params[LOCALITY_PARAMETER]), 3)} mm", runs))
+        for groups in by_rest.values():
+            if len(groups) >= 2:
+                prof = locality_profile(sorted(groups, key=lambda g: float(g[0].split()[0])),
+                                        settings=settings)
+                parts += _locality_section(prof, "section length")
     rows = []
     for p in camp.points:
         r = p.result
+        half = 50 * (r.j_ci[1] - r.j_ci[0]) / abs(r.j_closure) if r else math.nan
         rows.append([_fmt(p.parameters[k]) if k in p.parameters else "—" for k in names] +
-                    ([_fmt(r.j_closure), _ci(r.j_ci), _fmt(r.r2, 3), _fmt(r.r2_isotonic, 3),
-                      str(r.n_runs), str(r.n_events), _fmt(r.runs_test.p_value, 3), ""]
-                     if r else ["—"] * 7 + [html.escape(p.error)]))
+                    ([_fmt(r.j_closure), _ci(r.j_ci), _fmt(half, 3), _fmt(r.r2, 3),
+                      _fmt(r.r2_isotonic, 3), str(r.n_runs), str(r.n_events),
+                      _fmt(r.runs_test.p_value, 3),
+                      ("—" if p.stability is None else
+                       '<span class="ok">yes</span>' if p.stability.stable else
+                       '<span class="warn">no</span>'), ""]
+                     if r else ["—"] * 9 + [html.escape(p.error)]))
     parts += ['<section id="points"><h2>Points</h2>',
-              _table(rows, (*names, "J", "95 %", "R²", "R² monotone", "runs", "events",
-                            "runs χ² p", "error"), left=len(names)),
+              _table(rows, (*names, "J", "95 %", "half-width [%]", "R²", "R² monotone",
+                            "runs", "events", "runs χ² p", "stable", "error"),
+                     left=len(names)),
+              "</section>"]
+    if stability:
+        srows = []
+        for p in camp.points:
+            if p.stability is None:
+                continue
+            label = ", ".join(f"{k.split('.')[-1]}={_fmt(v)}" for k, v in p.parameters.items())
+            for s in p.stability.rows:
+                srows.append((html.escape(label), html.escape(s.change), _fmt(s.j_closure),
+                              _ci(s.j_ci), _fmt(s.shift, 3),
+                              '<span class="ok">yes</span>' if s.within_interval else
+                              '<span class="warn">no</span>', html.escape(s.error)))
+            srows.append((html.escape(label), "halves χ² p",
+                          _fmt(p.stability.halves_test.p_value, 3), "", "", "", ""))
+        parts += ['<section id="stability"><h2>Stability of each point</h2>',
+                  '<p class="note">"within" = moves J by less than the point\'s interval '
+                  'half-width.</p>',
+                  _table(srows, ("point", "change", "J", "95 %", "shift", "within", "error"),
+                         left=2), "</section>"]
+    prows = []
+    for p in camp.points:
+        if p.result is None:
+            continue
+        label = ", ".join(f"{k.split('.')[-1]}={_fmt(v)}" for k, v in p.parameters.items())
+        for g in p.result.per_run:
+            prows.append((html.escape(label), *_group_rows([g])[0]))
+    parts += ['<section id="runs"><h2>Per run</h2>',
+              _table(prows, ("point", *_GROUP_HEADER), left=2),
               "</section></body></html>"]
     return atomic_write_text(Path(out), "\n".join(parts))

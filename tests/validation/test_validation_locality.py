@@ -68,3 +68,32 @@ def test_a_local_closure_is_found_local():
         assert g.j_closure == pytest.approx(450.0, rel=0.05)
     # averaging the deficit of a local closure is visibly worse
     assert all(r.r2_cv < best.r2_cv - 0.3 for r in prof.rows[1:])
+
+
+def test_campaign_page_shows_locality_power_law_and_tables(tmp_path):
+    from validation.closure import campaign_closure
+    from validation.closure_report import write_campaign_report
+    from validation.slabs import save_slabs
+    points = []
+    for (label, runs) in _groups(4e-3):
+        length = float(label.split()[0]) * 1e-3
+        d = tmp_path / label.replace(" ", "")
+        save_slabs(d, runs[0])
+        points.append(({"geometry.section_length_m": length}, [d]))
+    out = write_campaign_report(points, tmp_path / "closure.html", FAST)
+    page = out.read_text()
+    assert 'id="locality"' in page and "Best held-out R² at ℓ = 4 mm" in page
+    assert 'id="stability"' in page and 'id="runs"' in page
+    # a power law along a star axis: J = 450 at x = 1 and 150 at x = 9 (other parameter at
+    # its base value), β = −1/2; the off-axis point is left out
+    star = []
+    for j, x, other, seed in ((450.0, 1.0, 0, 31), (260.0, 3.0, 0, 32), (150.0, 9.0, 0, 33),
+                              (450.0, 1.0, 1, 34)):
+        d = tmp_path / f"star{seed}"
+        save_slabs(d, synthetic_slabs(j_closure=j, seed=seed, n_cycles=4))
+        star.append(({"x": x, "other": other}, [d]))
+    camp = campaign_closure(star, FAST)
+    assert [row[0] for row in camp.table("x")] == [1.0, 3.0, 9.0]
+    law = camp.power_law("x", 81.0)
+    assert law.exponent == pytest.approx(-0.5, abs=0.05)
+    assert law.j_target_ci[0] < 450.0 / 9 < law.j_target_ci[1]
