@@ -47,13 +47,24 @@ def _report(args) -> int:
     return 0
 
 
-def _campaign_closure(batch_dir) -> int:
+def _release_settings(deficit_length_m: float):
+    """DEM_RELEASE_SETTINGS with ``--deficit-length-m`` (validated before any reading)."""
+    import dataclasses
+
+    from continuum.validate import ParameterError
+    from .closure import DEM_RELEASE_SETTINGS
+    try:
+        return dataclasses.replace(DEM_RELEASE_SETTINGS, deficit_length_m=deficit_length_m)
+    except ParameterError as err:
+        raise err.renamed({"deficit_length_m": "--deficit-length-m"}) from None
+
+
+def _campaign_closure(batch_dir, settings) -> int:
     """``granpipe closure BATCH_DIR``: the release-phase J of every finished run, pooled per
     point of the swept parameters other than the seed, into ``BATCH_DIR/closure.html``."""
     from pathlib import Path
 
     from .batch import collect_results
-    from .closure import DEM_RELEASE_SETTINGS
     from .closure_report import write_campaign_report
     table = collect_results(batch_dir)
     done = table[table["status"] == "done"]
@@ -67,19 +78,19 @@ def _campaign_closure(batch_dir) -> int:
         return 2
     out = Path(batch_dir) / "closure.html"
     write_campaign_report([(dict(k), runs) for k, runs in points.items()], out,
-                          DEM_RELEASE_SETTINGS, parameters=swept or None)
+                          settings, parameters=swept or None)
     print(out)
     return 0
 
 
-def _slab_closure(run_dir):
+def _slab_closure(run_dir, settings):
     """The release-phase J of a run that wrote slabs.npz (validation/closure.py): (lines to
     print, mapping for --json)."""
     from continuum.validate import ParameterError
-    from .closure import DEM_RELEASE_SETTINGS, slab_closure
+    from .closure import slab_closure
     from .slabs import SlabsError
     try:
-        r = slab_closure(run_dir, DEM_RELEASE_SETTINGS, keep_samples=False)
+        r = slab_closure(run_dir, settings, keep_samples=False)
     except (ParameterError, SlabsError, ValueError) as err:
         return [f"J from release phases (slabs): not extracted ({err})"], {"error": str(err)}
     worst = min(r.dependence, key=lambda d: d.constancy.p_value
@@ -93,8 +104,9 @@ def _slab_closure(run_dir):
 
 def _closure(args) -> int:
     from .batch import is_batch_dir
+    release = _release_settings(args.deficit_length_m)
     if is_batch_dir(args.run_dir):
-        return _campaign_closure(args.run_dir)
+        return _campaign_closure(args.run_dir, release)
     from continuum.validate import ParameterError
     from .analysis import fronts_and_closure
     from .closure import ClosureSettings
@@ -119,7 +131,7 @@ def _closure(args) -> int:
     from pathlib import Path
     slab_lines = []
     if (Path(args.run_dir) / "slabs.npz").exists():
-        slab_lines, out["release_closure"] = _slab_closure(args.run_dir)
+        slab_lines, out["release_closure"] = _slab_closure(args.run_dir, release)
     if args.json:
         print(json.dumps(_jsonable(out)))
         return 0
@@ -185,12 +197,16 @@ def register(subparsers) -> None:
                     "blockage front speeds with their mass-balance check (SPEC §4.8) from "
                     "RUN_DIR/fields.npz, and J from the release phases of RUN_DIR/slabs.npz "
                     "when the run wrote it. On a batch directory: DIR/closure.html, J per "
-                    "point of the sweep with the seeds pooled.")
+                    "point of the sweep with the seeds pooled (and, when the section length "
+                    "is swept, J against the deficit length: is the closure local?).")
     p.add_argument("run_dir", metavar="RUN_DIR",
                    help="run directory holding fields.npz, or a granpipe batch directory")
     p.add_argument("--json", action="store_true", help="print one JSON object to stdout")
     p.add_argument("--window", type=int, default=11,
                    help="Savitzky–Golay window in samples for v and p (odd, ≥ 5; default 11)")
+    p.add_argument("--deficit-length-m", type=float, default=0.0, metavar="L",
+                   help="release-phase fit with each slab's deficit averaged over exp(−|Δz|/L)"
+                        " (m; default 0: the paper's local closure)")
     p.set_defaults(handler=_closure)
 
     p = subparsers.add_parser(

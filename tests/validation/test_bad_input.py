@@ -83,6 +83,8 @@ CASES = [
     ("report-corrupt-npz", ["report", "corrupt"], ["fields.npz", "not a complete fields file"], []),
     ("report-missing-run", ["report", "no_such_run"], ["'RUN_DIR'", "does not exist"], []),
     ("closure-window-4", ["closure", "empty", "--window", "4"], ["'--window' = 4", "[5, 10001]"], []),
+    ("closure-deficit-length", ["closure", "empty", "--deficit-length-m", "-1"],
+     ["'--deficit-length-m' = -1.0", "[0.0, 10.0]"], []),
     # continuum model inputs
     ("tube-aperture-0", ["continuum", "tube", "--aperture", "0"], ["'--aperture' = 0.0"], []),
     ("tube-compare-scan", ["continuum", "tube", "--compare", "--scan"], ["'--scan'", "--compare"], []),
