@@ -407,6 +407,10 @@ def _locality_section(profile: LocalityProfile, label: str) -> list:
                           "groups χ² p", "R²", "held-out R²")), "</section>"]
 
 
+def _point_label(point) -> str:
+    return ", ".join(f"{k.split('.')[-1]}={_fmt(v)}" for k, v in point.parameters.items())
+
+
 # Where a power law in a parameter is extrapolated to: the paper's glass beads.
 EXTRAPOLATE = {"material.youngs_modulus_pa": (6.0e10, "glass, E ≈ 6e10 Pa; the paper's J "
                                               "is 450")}
@@ -495,7 +499,7 @@ def write_campaign_report(points, out: str | os.PathLike,
         for p in camp.points:
             if p.stability is None:
                 continue
-            label = ", ".join(f"{k.split('.')[-1]}={_fmt(v)}" for k, v in p.parameters.items())
+            label = _point_label(p)
             for s in p.stability.rows:
                 srows.append((html.escape(label), html.escape(s.change), _fmt(s.j_closure),
                               _ci(s.j_ci), _fmt(s.shift, 3),
@@ -512,7 +516,7 @@ def write_campaign_report(points, out: str | os.PathLike,
     for p in camp.points:
         if p.result is None:
             continue
-        label = ", ".join(f"{k.split('.')[-1]}={_fmt(v)}" for k, v in p.parameters.items())
+        label = _point_label(p)
         for g in p.result.per_run:
             prows.append((html.escape(label), *_group_rows([g])[0]))
     parts += ['<section id="runs"><h2>Per run</h2>',
