@@ -89,6 +89,13 @@ Boundaries
   ``outlet_law="beverloo"`` keeps the pressure-blind law above, with p_out half a cell below.
 - optional forcing: a periodic air mass source in one cell near the outlet (injection and
   suction, SPEC §2 last item).
+- optional outlet pressure forcing (``outlet_forcing``): the outside pressure below the
+  constriction becomes p_out(t) = p₀ + δp(t), t counted from the opening, with the DEM's
+  waveforms (``[air]`` ``outlet_forcing`` of a run config: square, sine or a piecewise-linear
+  table, amplitude/offset/period/duty/phase; :func:`outlet_pressure_offset`). Both outlet laws
+  and the Darcy stage see p_out where they saw p₀; so does the air law's g_eff, so that an
+  injection (δp > 0) pushes against the grains in the orifice. This is what makes the model
+  a DEM section's continuum twin (validation/twin.py).
 
 What the air outlet does (measured, see the report of issue 7): it throttles — the bottom
 cell's pressure settles within the ≈ 23 Pa stopping depression and q̄ falls below q_B (by
@@ -160,7 +167,7 @@ from continuum import relations as rel
 from continuum.validate import ParameterError, require_choice, require_positive, require_range
 
 __all__ = ["TubeParams", "TubeState", "TubeResult", "TubeStepper", "advance_tube",
-           "beverloo_flux_m_s", "initial_static_column", "state_from_profiles", "run_tube",
+           "beverloo_flux_m_s", "initial_static_column", "outlet_pressure_offset", "OUTLET_FORCINGS", "state_from_profiles", "run_tube",
            "air_density_at", "pressure_from_state"]
 
 # Reference air density at p₀ (kg/m³; dry air at 20 °C). Air inertia is neglected, so only
@@ -178,6 +185,17 @@ JAM_TOLERANCE = 1e-12
 
 # Outlet laws (TubeParams.outlet_law) and their kernel codes.
 OUTLET_LAWS = ("air", "beverloo")
+# Outlet pressure forcings (TubeParams.outlet_forcing); the index is the kernel's code. The
+# same names and keys as the DEM's [air] outlet_forcing (coupling/params.py).
+OUTLET_FORCINGS = ("none", "square", "sine", "table")
+_OUTLET_FORCING_KEYS = {
+    "outlet_amplitude_pa": ("square", "sine"),
+    "outlet_period_s": ("square", "sine", "table"),
+    "outlet_duty": ("square",),
+    "outlet_phase": ("square", "sine"),
+    "outlet_table_time_s": ("table",),
+    "outlet_table_pressure_pa": ("table",),
+}
 
 
 def beverloo_flux_m_s(aperture_m: float, c_max: float = rel.C_MAX_ASSUMED,
@@ -254,6 +272,18 @@ class TubeParams:
         Period of that forcing, s.
     forcing_height_m : float
         z of the injection cell, m below the top (default 10 mm above the outlet).
+    outlet_forcing : {"none", "square", "sine", "table"}
+        Outlet pressure forcing p_out(t) = p₀ + δp(t) (module docstring); "none": p_out = p₀.
+    outlet_amplitude_pa, outlet_offset_pa : float
+        A and the offset of δp, Pa (square and sine; the offset also shifts a table).
+    outlet_period_s : float or None
+        T, s: required by square and sine; a table repeats every T when it is set.
+    outlet_duty : float
+        Fraction of a square period at offset + A (injection: the grains are held).
+    outlet_phase : float
+        Shift of square and sine waves, a fraction of the period in [0, 1).
+    outlet_table_time_s, outlet_table_pressure_pa : tuple of float or None
+        The table's points: times since opening (s, strictly increasing from 0) and δp (Pa).
     mobility_length_m : float
         ℓ_m, m: if > 0 the deficit entering the mobility, J (c_max − c), is smoothed over ℓ_m
         ((1 − ℓ_m² ∂²/∂z²) ũ = c_max − c). 0 (default) is the paper's local closure. The
@@ -293,6 +323,14 @@ class TubeParams:
     forcing_amplitude_m_s: float = 0.0
     forcing_period_s: float = 0.25
     forcing_height_m: float | None = None
+    outlet_forcing: str = "none"
+    outlet_amplitude_pa: float = 0.0
+    outlet_offset_pa: float = 0.0
+    outlet_period_s: float | None = None
+    outlet_duty: float = 0.5
+    outlet_phase: float = 0.0
+    outlet_table_time_s: tuple | None = None
+    outlet_table_pressure_pa: tuple | None = None
     mobility_length_m: float = 0.0
     cfl: float = 0.5
     dt_max_s: float = 1e-4
@@ -336,11 +374,86 @@ class TubeParams:
         require_positive("forcing_period_s", self.forcing_period_s)
         if self.forcing_height_m is not None:
             require_range("forcing_height_m", self.forcing_height_m, 0.0, self.tube_length_m)
+        self._validate_outlet_forcing()
         require_range("mobility_length_m", self.mobility_length_m, 0.0, 1.0)
         require_range("cfl", self.cfl, 0.0, 0.9, lo_open=True)
         require_positive("dt_max_s", self.dt_max_s)
 
+    def _validate_outlet_forcing(self) -> None:
+        kind = self.outlet_forcing
+        require_choice("outlet_forcing", kind, OUTLET_FORCINGS)
+        defaults = {f.name: f.default for f in dataclasses.fields(self)}
+        for key, kinds in _OUTLET_FORCING_KEYS.items():
+            if kind not in kinds and getattr(self, key) != defaults[key]:
+                raise ParameterError(key, getattr(self, key), "unset unless outlet_forcing is "
+                                     "one of " + ", ".join(repr(k) for k in kinds))
+        if kind == "none":
+            return
+        if self.closed_ends:
+            raise ParameterError("outlet_forcing", kind,
+                                 "'none' when closed_ends is set (the outlet is shut)")
+        half = 0.5 * self.p0_pa
+        require_range("outlet_offset_pa", self.outlet_offset_pa, -half, half)
+        if kind in ("square", "sine"):
+            require_range("outlet_amplitude_pa", self.outlet_amplitude_pa, 0.0, half,
+                          lo_open=True)
+            if self.outlet_period_s is None:
+                raise ParameterError("outlet_period_s", None,
+                                     f"a period in s (outlet_forcing = {kind!r} needs one)")
+            require_range("outlet_phase", self.outlet_phase, 0.0, 1.0, hi_open=True)
+        if self.outlet_period_s is not None:
+            require_range("outlet_period_s", self.outlet_period_s, 1e-6, 100.0)
+        if kind == "square":
+            require_range("outlet_duty", self.outlet_duty, 0.0, 1.0, lo_open=True, hi_open=True)
+        if kind == "table":
+            t, dp = self.outlet_table_time_s, self.outlet_table_pressure_pa
+            if t is None or dp is None:
+                raise ParameterError("outlet_table_time_s" if t is None else
+                                     "outlet_table_pressure_pa", None,
+                                     "a list of numbers (outlet_forcing = 'table' needs "
+                                     "outlet_table_time_s and outlet_table_pressure_pa)")
+            try:
+                t = tuple(float(x) for x in t)
+                dp = tuple(float(x) for x in dp)
+            except (TypeError, ValueError):
+                raise ParameterError("outlet_table_time_s", t, "two lists of numbers") from None
+            if len(t) != len(dp) or len(t) < 2:
+                raise ParameterError("outlet_table_pressure_pa", list(dp),
+                                     f"as many points as outlet_table_time_s ({len(t)}), "
+                                     "at least 2")
+            if not all(map(math.isfinite, t + dp)) or t[0] != 0.0 or \
+                    any(b <= a for a, b in zip(t, t[1:])):
+                raise ParameterError("outlet_table_time_s", list(t),
+                                     "finite times increasing strictly from 0 s")
+            if max(abs(x) for x in dp) > half:
+                raise ParameterError("outlet_table_pressure_pa", list(dp),
+                                     f"values within ±{half:.6g} Pa")
+            if self.outlet_period_s is not None and self.outlet_period_s < t[-1]:
+                raise ParameterError("outlet_period_s", self.outlet_period_s,
+                                     f"at least the table's last time {t[-1]:.6g} s")
+            object.__setattr__(self, "outlet_table_time_s", t)
+            object.__setattr__(self, "outlet_table_pressure_pa", dp)
+
     # Derived quantities -------------------------------------------------------------------
+    def outlet_forcing_arguments(self) -> tuple:
+        """The forcing arguments of :func:`advance_tube` (out_kind .. out_table_dp)."""
+        kind = OUTLET_FORCINGS.index(self.outlet_forcing)
+        if self.outlet_forcing == "table":
+            tab_t = np.array(self.outlet_table_time_s, dtype=float)
+            tab_dp = np.array(self.outlet_table_pressure_pa, dtype=float)
+        else:
+            tab_t = tab_dp = np.zeros(2)
+        period = -1.0 if self.outlet_period_s is None else float(self.outlet_period_s)
+        return (kind, float(self.outlet_amplitude_pa), float(self.outlet_offset_pa), period,
+                float(self.outlet_duty), float(self.outlet_phase), tab_t, tab_dp)
+
+    def outlet_pressure_pa(self, time_s):
+        """p_out(t) = p₀ + δp(t), Pa, at times since the opening (s; scalar or array)."""
+        args = self.outlet_forcing_arguments()
+        t = np.asarray(time_s, dtype=float)
+        flat = np.array([outlet_pressure_offset(float(x), *args) for x in t.ravel()])
+        return self.p0_pa + flat.reshape(t.shape)
+
     @property
     def n_cells(self) -> int:
         """Number of cells, N = round(L/dz) (dz is adjusted so N dz = L exactly)."""
@@ -495,16 +608,17 @@ def _air_per_grain_face(m, c, f, downward, mu_hopper):
 
 @njit(cache=True)
 def outlet_air_flux(q_b, c_max, alpha, rho, g, p0, rho_a0, gamma, ell_o, phi,
-                    c_b, m_b, g_in, a_in, r):
+                    c_b, m_b, g_in, a_in, r, p_out):
     """Superficial grain flux through the orifice with the air ("ticking hourglass") law, m/s.
 
     Solves q = Q(c', p'(q)) by bisection, backward Euler in the bottom cell: c', m' are the
     bottom cell's particle fraction and air mass after the step if the outlet discharges q
     (grains leave carrying their pore air m_b/c_b; the inflow from above is g_in, carrying
     a_in, capped so the cell fills to c_max at most), p' = EOS(c', m'), and
-        Q = q_B (c'/c_max)^α √(max(0, g_eff/g)),  g_eff = g + φ (p' − p₀)/(ρ c' ℓ_o),
-    φ (p' − p₀) being the pressure drop across the orifice itself (the rest of p' − p₀ is lost
-    over the half cell above it, in series). Q decreases with q (more outflow → lower c', p'),
+        Q = q_B (c'/c_max)^α √(max(0, g_eff/g)),  g_eff = g + φ (p' − p_out)/(ρ c' ℓ_o),
+    φ (p' − p_out) being the pressure drop across the orifice itself (the rest of p' − p_out
+    is lost over the half cell above it, in series); p_out is the outside pressure (p₀, or
+    p₀ + δp(t) under the outlet pressure forcing), p₀ only the EOS reference. Q decreases with q (more outflow → lower c', p'),
     so q − Q(q) is increasing and the root in [0, Q(0)] is unique. Implicit because with
     ℓ_o ~ δ a depression of only ρ c g ℓ_o ≈ 23 Pa stops the outlet: explicitly the loop gain
     (∂Q/∂p)(∂p/∂c) dt/dz would exceed 1 at the acoustic time step.
@@ -535,7 +649,7 @@ def outlet_air_flux(q_b, c_max, alpha, rho, g, p0, rho_a0, gamma, ell_o, phi,
             Q = 0.0
         else:
             pn = p0 * ((m_new / (1.0 - c_new)) / rho_a0) ** gamma
-            ratio = 1.0 + phi * (pn - p0) / (rho * c_new * g * ell_o)
+            ratio = 1.0 + phi * (pn - p_out) / (rho * c_new * g * ell_o)
             Q = q_b * (c_new / c_max) ** alpha * math.sqrt(ratio) if ratio > 0.0 else 0.0
         if it == 0:
             if Q <= 0.0:
@@ -556,6 +670,40 @@ def outlet_air_flux(q_b, c_max, alpha, rho, g, p0, rho_a0, gamma, ell_o, phi,
 
 
 @njit(cache=True)
+def outlet_pressure_offset(t, kind, amplitude, offset, period, duty, phase, table_t, table_dp):
+    """δp(t) of the outlet pressure forcing, Pa; t in s since the outlet opened (t < 0: 0).
+
+    ``kind``: 0 none, 1 square (offset + A for the first ``duty`` of each period, offset − A
+    after), 2 sine (offset + A sin 2π (t/T + phase)), 3 table (offset + δp linear between the
+    points ``table_t`` (s), ``table_dp`` (Pa), held after the last one, or repeated every
+    ``period`` when period > 0). The same waveforms, with the same arithmetic, as the DEM's
+    forced outlet (the ``[air]`` table's ``outlet_forcing``).
+    """
+    if kind == 0 or t < 0.0:
+        return 0.0
+    if kind == 3:
+        if period > 0.0:
+            t = t - period * math.floor(t / period)       # fmod for t ≥ 0 (numba has no fmod)
+        k = table_t.shape[0]
+        if t <= table_t[0]:
+            return offset + table_dp[0]
+        if t >= table_t[k - 1]:
+            return offset + table_dp[k - 1]
+        j = 1
+        while table_t[j] < t:
+            j += 1
+        w = (t - table_t[j - 1]) / (table_t[j] - table_t[j - 1])
+        return offset + table_dp[j - 1] + w * (table_dp[j] - table_dp[j - 1])
+    x = t / period + phase
+    frac = x - math.floor(x)
+    if kind == 1:
+        wave = 1.0 if frac < duty else -1.0
+    else:
+        wave = math.sin(2.0 * math.pi * frac)
+    return offset + amplitude * wave
+
+
+@njit(cache=True)
 def outlet_g_ratio(p_bottom, c_bottom, p_out, rho, g, ell_o, phi):
     """g_eff/g = 1 + φ (p_bottom − p_out)/(ρ c g ℓ_o) of the air outlet law (not clipped)."""
     return 1.0 + phi * (p_bottom - p_out) / (rho * c_bottom * g * ell_o)
@@ -568,6 +716,8 @@ def advance_tube(c, m, p, v, t, t_end,
                  q_out_max, out_alpha, q_hopper_max, p_hopper, closed,
                  forcing_amp, forcing_period, forcing_cell, mob_len, cfl, dt_max,
                  out_law, ell_o, area_o, restart_ratio,
+                 out_kind, out_amp, out_offset, out_period, out_duty, out_phase,
+                 out_table_t, out_table_dp,
                  work, accum, darcy_face_accum, outlet_state):
     """Advance the tube state from t to t_end in place; return (t, n_steps).
 
@@ -592,6 +742,12 @@ def advance_tube(c, m, p, v, t, t_end,
     out_law, ell_o, area_o, restart_ratio : int, float
         Outlet law (0: pressure-blind Beverloo, 1: air law, see :func:`outlet_air_flux`),
         ℓ_o (m), open area fraction of the orifice, restart threshold of g_eff/g.
+    out_kind .. out_table_dp : int, float, (k,) float arrays
+        The outlet pressure forcing (:func:`outlet_pressure_offset`): waveform code,
+        amplitude (Pa), offset (Pa), period (s, ≤ 0: a table is not repeated), duty, phase,
+        table times (s) and δp (Pa). The outside pressure at the end of each step,
+        p_out = p₀ + δp(t + dt), is what the implicit outlet law and the implicit Darcy stage
+        see below the bottom cell.
     work : (14, N+1) float array
         Scratch space.
     accum : (8,) float array
@@ -671,6 +827,9 @@ def advance_tube(c, m, p, v, t, t_end,
         if t + dt > t_end:
             dt = t_end - t
         r = dt / dz
+        p_out = p0 + outlet_pressure_offset(t + dt, out_kind, out_amp, out_offset, out_period,
+                                            out_duty, out_phase, out_table_t, out_table_dp)
+        rho_out = rho_a0 * (p_out / p0) ** (1.0 / gamma)
 
         # ---- 1. face velocities: J closure + jamming rule ---------------------------------
         for f in range(0, n):
@@ -722,11 +881,11 @@ def advance_tube(c, m, p, v, t, t_end,
                 g_in = c[n - 1] * vf
                 a_in = g_in * m[n - 1] / c[n - 1]
             if outlet_state[0] > 0.0 and restart_ratio > 0.0 and \
-                    outlet_g_ratio(p[n - 1], cb, p0, rho, g, ell_o, phi) < restart_ratio:
+                    outlet_g_ratio(p[n - 1], cb, p_out, rho, g, ell_o, phi) < restart_ratio:
                 qo = 0.0
             else:
                 qo = outlet_air_flux(q_out_max, c_max, out_alpha, rho, g, p0, rho_a0, gamma,
-                                     ell_o, phi, cb, m[n - 1], g_in, a_in, r)
+                                     ell_o, phi, cb, m[n - 1], g_in, a_in, r, p_out)
             if qo <= 0.0:
                 if outlet_state[0] == 0.0:
                     outlet_state[1] += 1.0
@@ -800,15 +959,15 @@ def advance_tube(c, m, p, v, t, t_end,
         else:
             T[0] = 0.5 * (rho_h + rho_air_cell[0]) * _permeability(c[0], k_const, k_scale, d) / (eta * r_half)
             # bottom: p_out outside, across half a cell (+ the orifice, air law)
-            T[n] = 0.5 * (rho_a0 + rho_air_cell[n - 1]) * _permeability(c[n - 1], k_const, k_scale, d) / (eta * (r_half + r_orifice))
+            T[n] = 0.5 * (rho_out + rho_air_cell[n - 1]) * _permeability(c[n - 1], k_const, k_scale, d) / (eta * (r_half + r_orifice))
         for f in range(1, n):
             cf = 0.5 * (c[f - 1] + c[f])
             T[f] = 0.5 * (rho_air_cell[f - 1] + rho_air_cell[f]) * _permeability(cf, k_const, k_scale, d) / (eta * dz)
         # δm_i (1 + r (T_i + T_{i+1}) β_i) − r T_i β_{i−1} δm_{i−1} − r T_{i+1} β_{i+1} δm_{i+1}
-        #   = r [T_{i+1} (p*_{i+1} − p*_i) − T_i (p*_i − p*_{i−1})], ghosts p_h (top), p₀ (bottom)
+        #   = r [T_{i+1} (p*_{i+1} − p*_i) − T_i (p*_i − p*_{i−1})], ghosts p_h (top), p_out (bottom)
         for i in range(n):
             p_above = pst[i - 1] if i > 0 else p_hopper
-            p_below = pst[i + 1] if i < n - 1 else p0
+            p_below = pst[i + 1] if i < n - 1 else p_out
             dia[i] = 1.0 + r * (T[i] + T[i + 1]) * beta[i]
             sub[i] = -r * T[i] * beta[i - 1] if i > 0 else 0.0
             sup[i] = -r * T[i + 1] * beta[i + 1] if i < n - 1 else 0.0
@@ -825,7 +984,7 @@ def advance_tube(c, m, p, v, t, t_end,
         for i in range(n):
             pst[i] += beta[i] * rhs[i]
         F[0] = -T[0] * (pst[0] - p_hopper)
-        F[n] = -T[n] * (p0 - pst[n - 1])
+        F[n] = -T[n] * (p_out - pst[n - 1])
         for f in range(1, n):
             F[f] = -T[f] * (pst[f] - pst[f - 1])
         for i in range(n):
@@ -839,7 +998,7 @@ def advance_tube(c, m, p, v, t, t_end,
             if f == 0:
                 rf = 0.5 * (rho_h + rho_air_cell[0])
             elif f == n:
-                rf = 0.5 * (rho_a0 + rho_air_cell[n - 1])
+                rf = 0.5 * (rho_out + rho_air_cell[n - 1])
             else:
                 rf = 0.5 * (rho_air_cell[f - 1] + rho_air_cell[f])
             darcy_face_accum[f] += dt * F[f] / rf
@@ -857,7 +1016,7 @@ def advance_tube(c, m, p, v, t, t_end,
 
 
 def kernel_arguments(params: TubeParams) -> tuple:
-    """The scalar arguments of :func:`advance_tube` in order (dz .. restart_ratio)."""
+    """The arguments of :func:`advance_tube` after t_end, in order (dz .. out_table_dp)."""
     n = params.n_cells
     if params.forcing_amplitude_m_s != 0.0 and not params.closed_ends:
         z_f = params.forcing_height_m if params.forcing_height_m is not None else params.tube_length_m - 0.01
@@ -876,7 +1035,7 @@ def kernel_arguments(params: TubeParams) -> tuple:
             float(params.mobility_length_m), float(params.cfl), float(params.dt_max_s),
             1 if params.outlet_law == "air" else 0,
             params.orifice_length_m, params.orifice_area_fraction,
-            float(params.outlet_restart_g_ratio))
+            float(params.outlet_restart_g_ratio)) + params.outlet_forcing_arguments()
 
 
 class TubeStepper:

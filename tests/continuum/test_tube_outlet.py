@@ -24,7 +24,7 @@ def _flux(dp_pa, c_b=C_MAX, phi=1.0, r=1e-14, g_in=0.0, alpha=1.0):
     m_b = AIR_DENSITY_P0_KG_M3 * ((P0 + dp_pa) / P0) ** (1.0 / GAMMA) * (1.0 - c_b)
     a_in = g_in * m_b / c_b
     return outlet_air_flux(Q_B, C_MAX, alpha, RHO, G, P0, AIR_DENSITY_P0_KG_M3, GAMMA, ELL_O,
-                           phi, c_b, m_b, g_in, a_in, r)
+                           phi, c_b, m_b, g_in, a_in, r, P0)
 
 
 def test_no_pressure_difference_gives_the_beverloo_rate():
@@ -61,7 +61,7 @@ def test_implicit_solve_is_self_consistent_at_large_steps():
     c_b, dp, r = 0.625, 10.0, 0.05
     m_b = AIR_DENSITY_P0_KG_M3 * ((P0 + dp) / P0) ** (1.0 / GAMMA) * (1.0 - c_b)
     q = outlet_air_flux(Q_B, C_MAX, 1.0, RHO, G, P0, AIR_DENSITY_P0_KG_M3, GAMMA, ELL_O, 1.0,
-                        c_b, m_b, 0.0, 0.0, r)
+                        c_b, m_b, 0.0, 0.0, r, P0)
     c_new = c_b - r * q
     m_new = m_b - r * q * m_b / c_b
     p_new = P0 * (m_new / (1.0 - c_new) / AIR_DENSITY_P0_KG_M3) ** GAMMA
