@@ -69,7 +69,10 @@ sweep, with every swept key as a column, status, J and its confidence interval
 (validation/closure.py), decompaction and blockage front speeds with intervals and the regime
 number L·v_sound/D (validation/fronts.py, SPEC §7 — every short-section front speed is
 labelled with its regime), the mean outlet superficial velocity q = F_m/(ρπR²) (SPEC §1) and
-the settled packing fraction φ.
+the settled packing fraction φ; and the section's continuum twin (validation/twin.py, a few
+seconds per run, ``twin.html`` in each run directory): its J, and the medians over its cycles
+of q̄, the front speeds and T_f at the top, with the number of quantities on which it and the
+DEM disagree.
 """
 from __future__ import annotations
 
@@ -455,6 +458,32 @@ def analyse_run(run_dir) -> dict:
         out["j_r2"] = _finite(closure.r2)
     else:
         out["notes"].append(f"closure: {type(err).__name__}: {err}")
+    out.update(_twin_metrics(run_dir, out["notes"]))
+    return out
+
+
+def _twin_metrics(run_dir: Path, notes: list) -> dict:
+    """The section's continuum twin (a few seconds): ``twin.html`` in the run directory and
+    the medians of its cycles for the results table; a failure is a note, never raised."""
+    out = {k: math.nan for k in TWIN_METRICS}
+    if not (run_dir / "config.toml").is_file():
+        return out
+    try:
+        from validation.twin import compare_twin
+        from validation.twin_report import TWIN_FILENAME, write_twin_report
+        cmp_ = compare_twin(run_dir)
+        write_twin_report(cmp_, run_dir / TWIN_FILENAME)
+    except Exception as err:  # noqa: BLE001 — the twin of an odd run must not fail the batch
+        notes.append(f"twin: {type(err).__name__}: {err}")
+        return out
+    by = {a["key"]: a for a in cmp_.attribution}
+    out["twin_j"] = _finite(cmp_.twin.setup.j)
+    for col, key in (("twin_q_m_s", "q_mean_m_s"),
+                     ("twin_decompaction_speed_m_s", "decompaction_m_s"),
+                     ("twin_blockage_speed_m_s", "blockage_m_s"),
+                     ("twin_flow_time_top_s", "flow_time_top_s")):
+        out[col] = _finite(by[key]["twin"]) if key in by else math.nan
+    out["twin_disagreements"] = sum(1 for a in cmp_.attribution if a["agrees"] is False)
     return out
 
 
@@ -895,10 +924,14 @@ def _short_error(run_dir: Path) -> str:
 
 
 # ============================================================================ results table
+# the continuum twin beside each section (validation/twin.py): medians over its cycles
+TWIN_METRICS = ("twin_j", "twin_q_m_s", "twin_decompaction_speed_m_s", "twin_blockage_speed_m_s",
+                "twin_flow_time_top_s", "twin_disagreements")
 TABLE_METRICS = ("j", "j_ci_lo", "j_ci_hi", "j_r2", "decompaction_speed_m_s", "decompaction_ci_lo_m_s",
                  "decompaction_ci_hi_m_s", "blockage_speed_m_s", "blockage_ci_lo_m_s",
                  "blockage_ci_hi_m_s", "mass_balance_blockage_speed_m_s", "regime_number",
-                 "q_m_s", "packing_fraction", "apparent_mass_ratio", "n_beads", "wall_time_s")
+                 "q_m_s", "packing_fraction", "apparent_mass_ratio", "n_beads", "wall_time_s",
+                 *TWIN_METRICS)
 
 
 def _cell(value):

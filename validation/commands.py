@@ -1,4 +1,4 @@
-"""``granpipe report``, ``granpipe closure`` and ``granpipe demo``.
+"""``granpipe report``, ``granpipe closure``, ``granpipe twin`` and ``granpipe demo``.
 
 Registration imports only argparse/stdlib; the numerics are imported inside the handlers so
 ``granpipe --help`` stays instant.
@@ -142,6 +142,46 @@ def _closure(args) -> int:
     return 0
 
 
+def _twin(args) -> int:
+    """``granpipe twin RUN_DIR``: the section's continuum twin beside the DEM, cycle by cycle
+    (validation/twin.py), into ``RUN_DIR/twin.html``."""
+    from pathlib import Path
+
+    from continuum.validate import ParameterError, require_output_file, require_range
+    if args.J is not None:
+        require_range("--J", args.J, 0.0, 1e5, lo_open=True)
+    run = Path(args.run_dir)
+    if not run.is_dir():
+        raise ParameterError("RUN_DIR", str(run), "a coupled run directory (fields.npz, "
+                             "config.toml)", "does not exist" if not run.exists()
+                             else "is not a directory")
+    if not (run / "fields.npz").is_file():
+        raise ParameterError("RUN_DIR", str(run), "a coupled run directory (fields.npz, "
+                             "config.toml)", "has no fields.npz")
+    if args.out is not None:
+        require_output_file("--out", args.out)
+    from .fields import FieldsError
+    from .twin import compare_twin
+    from .twin_report import write_twin_report
+    try:
+        cmp_ = compare_twin(run, J=args.J, variants=not args.no_variants,
+                            progress=lambda m: print(f"[twin] {m}", file=sys.stderr, flush=True))
+    except FieldsError as err:
+        return _fields_error(err)
+    page = write_twin_report(cmp_, out=args.out)
+    if args.json:
+        out = cmp_.as_dict()
+        out["html"] = str(page)
+        print(json.dumps(_jsonable(out)))
+        return 0
+    print(page)
+    for a in cmp_.attribution:
+        flag = "agrees" if a["agrees"] else ("not compared" if a["agrees"] is None
+                                             else "DISAGREES")
+        print(f"  {a['quantity']}: {flag}; in the twin set by {a['set_by']}", file=sys.stderr)
+    return 0
+
+
 def _demo(args) -> int:
     from continuum.validate import ParameterError, require_output_dir
     from .demo import demo_config, run_demo
@@ -163,7 +203,7 @@ def _demo(args) -> int:
 
 
 def register(subparsers) -> None:
-    """Add ``report``, ``closure`` and ``demo`` to the ``granpipe`` command tree."""
+    """Add ``report``, ``closure``, ``twin`` and ``demo`` to the ``granpipe`` command tree."""
     p = subparsers.add_parser(
         "report", help="write the HTML + Markdown report of a coupled run",
         description="Analyse RUN_DIR/fields.npz (fronts, J closure, continuum fit) and write one "
@@ -192,6 +232,26 @@ def register(subparsers) -> None:
     p.add_argument("--window", type=int, default=11,
                    help="Savitzky–Golay window in samples for v and p (odd, ≥ 5; default 11)")
     p.set_defaults(handler=_closure)
+
+    p = subparsers.add_parser(
+        "twin", help="the section's continuum twin beside the DEM, cycle by cycle",
+        description="Set up the lab-frame continuum model (continuum/tube.py) as the twin of "
+                    "the section in RUN_DIR — the same column length, outlet, outlet forcing, K, "
+                    "c_max and the DEM's J (release phases of the slabs, or --J) — run it on the "
+                    "DEM's clock, and write RUN_DIR/twin.html: front speeds, T_f, flow rate and "
+                    "pressure amplitudes per cycle beside the DEM's, labelled with the regime "
+                    "number, and which term of the closure is responsible where they disagree. "
+                    "Prints the page's path.")
+    p.add_argument("run_dir", metavar="RUN_DIR", help="a coupled run directory")
+    p.add_argument("--J", type=float, default=None,
+                   help="J of the twin (default: the run's release-phase fit on its slabs)")
+    p.add_argument("--out", metavar="FILE", default=None,
+                   help="HTML file to write (default RUN_DIR/twin.html)")
+    p.add_argument("--no-variants", action="store_true",
+                   help="skip the one-term-at-a-time reruns of the twin (no attribution "
+                        "evidence from them)")
+    p.add_argument("--json", action="store_true", help="print one JSON object to stdout")
+    p.set_defaults(handler=_twin)
 
     p = subparsers.add_parser(
         "demo", help="small coupled section end to end → report (≤ 10 min on 2 cores)",

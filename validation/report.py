@@ -41,7 +41,7 @@ __all__ = ["RunAnalysis", "analyse_run", "write_report", "SECTIONS", "observatio
            "atomic_write_text"]
 
 SECTIONS = ("parameters", "spacetime", "pressure", "loop", "closure", "fronts", "cycles",
-            "continuum", "observations")
+            "continuum", "twin", "observations")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -334,6 +334,45 @@ def _release_section(fields: Fields) -> list[str]:
     return out
 
 
+def _twin_section(fields: Fields, run: bool = True) -> list[str]:
+    """The section's continuum twin (validation/twin.py) cycle by cycle: the medians and
+    verdicts here, the full page as ``twin.html`` beside the report."""
+    out = ["<h2 id='twin'>The continuum twin, cycle by cycle</h2>"]
+    run_dir = Path(fields.source).parent if fields.source else None
+    if run_dir is None or not (run_dir / "config.toml").is_file():
+        out.append("<p class='note'>No twin: the fields were not read from a run directory "
+                   "with its config.toml (<code>granpipe twin RUN_DIR</code> builds it).</p>")
+        return out
+    if not run:
+        out.append("<p class='note'>Twin skipped (--no-continuum); <code>granpipe twin "
+                   f"{html.escape(str(run_dir))}</code> writes it.</p>")
+        return out
+    from continuum.validate import ParameterError
+    from .slabs import SlabsError
+    from .twin import compare_twin
+    from .twin_report import TWIN_FILENAME, write_twin_report
+    try:
+        cmp_ = compare_twin(run_dir)
+        page = write_twin_report(cmp_, run_dir / TWIN_FILENAME)
+    except (ParameterError, SlabsError, ValueError) as err:
+        out.append(f"<p class='err'>twin not built: {html.escape(str(err))}</p>")
+        return out
+    s = cmp_.twin.setup
+    out.append(f"<p class='note'>The lab-frame continuum model set up as this section's twin "
+               f"(the same column, outlet, forcing, K and c_max = {s.params.c_max:.4f}; J = "
+               f"{s.j:.4g}, {html.escape(s.j_source)}), regime number L·v_sound/D = "
+               f"{s.regime_number:.3g}. Medians over {len(cmp_.dem_cycles)} cycle(s); the "
+               f"per-cycle table, the variants and the figures are in "
+               f"<a href='{html.escape(page.name)}'>{html.escape(page.name)}</a> beside this "
+               "report.</p>")
+    out.append(_table([(a["quantity"], _fmt(a["dem"], 3), _fmt(a["twin"], 3),
+                        "yes" if a["agrees"] else ("—" if a["agrees"] is None else "no"),
+                        a["set_by"]) for a in cmp_.attribution],
+                      ("quantity (SI units)", "DEM", "twin", "agrees (×1.3)",
+                       "in the twin set by")))
+    return out
+
+
 # Long by design: the report's sections in reading order, each a few lines of HTML and Markdown.
 def write_report(source, out: str | os.PathLike | None = None, *, analysis: RunAnalysis | None =
                  None, run_continuum: bool = True, stability: bool = True, quiet: bool = True,
@@ -499,6 +538,8 @@ def write_report(source, out: str | os.PathLike | None = None, *, analysis: RunA
                  "K drains its air (regime number ≪ 10) and its fronts run at the skeleton speed "
                  "(SPEC §7).</p>")
     parts.append(img("continuum", "continuum vs DEM"))
+    _progress("the continuum twin of the section", quiet)
+    parts.extend(_twin_section(fields, run=run_continuum))
     parts.append("<h2 id='observations'>Paper observations (SPEC §2) beside this run</h2>")
     parts.append(_table([(r["quantity"], r["paper"], r["paper_scale"], r["run"], r["run_scale"],
                           r["regime"]) for r in obs],
