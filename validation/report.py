@@ -367,9 +367,10 @@ def _twin_section(fields: Fields, run: bool = True) -> list[str]:
                "report.</p>")
     out.append(_table([(a["quantity"], _fmt(a["dem"], 3), _fmt(a["twin"], 3),
                         "yes" if a["agrees"] else ("—" if a["agrees"] is None else "no"),
-                        a["set_by"]) for a in cmp_.attribution],
+                        a["set_by"], ", ".join(a["closed_by"]) or "—")
+                       for a in cmp_.attribution],
                       ("quantity (SI units)", "DEM", "twin", "agrees (×1.3)",
-                       "in the twin set by")))
+                       "the twin moves with", "one change that closes the gap")))
     return out
 
 

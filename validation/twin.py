@@ -399,6 +399,7 @@ class TwinComparison:
     dem_q_run_mean_m_s: float
     dem_q_peak_m_s: float
     z_probe_m: float
+    static_dp_max_pa: float           # the static twin's largest δp at the probe (held column)
     twin: TwinRun
     variants: dict
     attribution: list
@@ -411,7 +412,7 @@ class TwinComparison:
     def as_dict(self) -> dict:
         return {"run_dir": self.run_dir, "setup": self.twin.setup.as_dict(),
                 "regime_number": self.twin.setup.regime_number,
-                "probe_z_m": self.z_probe_m,
+                "probe_z_m": self.z_probe_m, "static_dp_max_pa": self.static_dp_max_pa,
                 "dem": {"q_run_mean_m_s": self.dem_q_run_mean_m_s,
                         "q_peak_m_s": self.dem_q_peak_m_s,
                         "cycles": [c.as_dict() for c in self.dem_cycles]},
@@ -530,7 +531,9 @@ def compare_twin(run_dir, J: float | None = None, variants: bool = True,
                                    None if name in ("K_x0.01", "dz_half") else dp_static)
     out = TwinComparison(run_dir=str(run_dir), dem_fields=dem, dem_cycles=dem_cycles,
                          dem_q_run_mean_m_s=_mean_rate(dem), dem_q_peak_m_s=q_peak,
-                         z_probe_m=z_probe, twin=twin, variants=runs, attribution=[])
+                         z_probe_m=z_probe,
+                         static_dp_max_pa=float(np.max(dp_static(dem.time_s))),
+                         twin=twin, variants=runs, attribution=[])
     return dataclasses.replace(out, attribution=attribute(out))
 
 
@@ -561,6 +564,46 @@ def _moves(cmp_: TwinComparison, key: str) -> dict:
         val = _median(getattr(c, key) for c in run.cycles)
         out[name] = _ratio(val, base) - 1.0 if math.isfinite(base) else math.nan
     return out
+
+
+def _closers(cmp_: TwinComparison, key: str, dem: float) -> list[str]:
+    """The variants whose median of ``key`` agrees with the DEM's (one change closes the gap)."""
+    return [n for n, run in cmp_.variants.items()
+            if _agrees(_median(getattr(c, key) for c in run.cycles), dem)]
+
+
+_TERM = {"closure": "the J term", "outlet": "the outlet law", "air": "air diffusion (K)",
+         "mesh": "the cell size"}
+
+
+def _verdict(closers: list, moves: dict) -> str:
+    """The responsible term as far as one change at a time tells (module docstring)."""
+    mesh = moves.get("dz_half", math.nan)
+    caveat = (f" The twin is not mesh-converged here (cell size / 2 moves it {100 * mesh:+.0f} %)."
+              if math.isfinite(mesh) and abs(mesh) > SENSITIVITY else "")
+    terms = {}
+    for n in closers:
+        if VARIANTS[n][1] != "mesh":
+            terms.setdefault(VARIANTS[n][1], []).append(VARIANTS[n][0])
+    if terms:
+        parts = []
+        for term, names in terms.items():
+            if len(names) > 1:      # J × 2 and J / 2 both close it: a threshold, not a trend
+                parts.append(f"{_TERM[term]} ({' and '.join(names)} each bring the twin within "
+                             f"×{AGREEMENT_FACTOR:g}: the twin sits at a threshold in it, not "
+                             "on a trend)")
+            else:
+                parts.append(f"{_TERM[term]} ({names[0]} alone brings the twin within "
+                             f"×{AGREEMENT_FACTOR:g})")
+        return ("Responsible, as far as one change at a time tells: " + " or ".join(parts)
+                + "." + caveat)
+    finite = {n: m for n, m in moves.items() if math.isfinite(m)}
+    if not finite:
+        return "No variant to tell which term is responsible." + caveat
+    top = max(finite, key=lambda n: abs(finite[n]))
+    return (f"No single change of J, q_B or K brings the twin within ×{AGREEMENT_FACTOR:g}; it "
+            f"moves most with {VARIANTS[top][0]} ({100 * finite[top]:+.0f} %), so the gap is not "
+            "one term of the closure's size." + caveat)
 
 
 def _cycles(ks) -> str:
@@ -598,12 +641,17 @@ def attribute(cmp_: TwinComparison) -> list[dict]:
     def med(key, which):
         return _median(getattr(p[which], key) for p in pairs)
 
+    ctx = {}
+
     def entry(quantity, key, scale, unit, text):
         dem, twin = med(key, 0), med(key, 1)
         ok = _agrees(twin, dem)
         moves = _moves(cmp_, key)
+        closers = [] if ok or ok is None else _closers(cmp_, key, dem)
+        ctx["verdict"] = _verdict(closers, moves)
         lines.append({"quantity": quantity, "key": key, "dem": dem, "twin": twin,
                       "agrees": ok, "set_by": _set_by(moves),
+                      "closed_by": [VARIANTS[n][0] for n in closers],
                       "sensitivity": {VARIANTS[n][0]: m for n, m in moves.items()},
                       "line": text(dem, twin, ok, moves, scale, unit)})
 
@@ -617,7 +665,6 @@ def attribute(cmp_: TwinComparison) -> list[dict]:
             return head + "; not compared (a cycle is missing on one side)."
         qb = setup.params.q_outlet_max_m_s
         moved = _sensitive(moves)
-        fix = moves.get("qB_dem", math.nan)
         fixed_q = _median(c.q_mean_m_s for c in cmp_.variants["qB_dem"].cycles) \
             if "qB_dem" in cmp_.variants else math.nan
         s = (f"{head}. The twin's outlet law caps q at q_B = {qb * 1e3:.3g} mm/s (Beverloo at "
@@ -628,10 +675,7 @@ def attribute(cmp_: TwinComparison) -> list[dict]:
             s += (f"; with q_B set to the DEM's peak rate the twin gives {fixed_q * 1e3:.3g} mm/s"
                   f" ({'now within' if _agrees(fixed_q, dem) else 'still outside'} ×"
                   f"{AGREEMENT_FACTOR:g} of the DEM)")
-        s += ". " + ("Agrees." if ok else
-                     "Responsible: " + ("the outlet law (its q_B)" if math.isfinite(fix) and
-                                        _agrees(fixed_q, dem) else _set_by(moves)) + ".")
-        return s
+        return s + (". Agrees." if ok else ". " + ctx["verdict"])
 
     entry("flow rate q̄ per cycle", "q_mean_m_s", 1e3, "mm/s", q_text)
 
@@ -649,8 +693,7 @@ def attribute(cmp_: TwinComparison) -> list[dict]:
                       f"{(twin - half) * 1e3:+.3g} ms into the injection")
             s += "; the twin's T_f moves with " + (", ".join(_sensitive(moves)) or
                                                   "no single change by more than 15 %")
-            return s + (". Agrees." if ok else ". Responsible, as far as the twin tells: "
-                        + _set_by(moves) + ".")
+            return s + (". Agrees." if ok else ". " + ctx["verdict"])
         return text
 
     entry("flowing time T_f, top quarter", "flow_time_top_s", 1e3, "ms",
@@ -693,7 +736,7 @@ def attribute(cmp_: TwinComparison) -> list[dict]:
             s += "; it has no release at zero deficit"
         if fronted:
             s += "; it has no grain-skeleton elasticity"
-        return s + "."
+        return s + ". " + ctx["verdict"]
 
     def blockage_text(dem, twin, ok, moves, scale, unit):
         head = (f"blockage front: DEM {fmt(dem, scale, unit)}, twin {fmt(twin, scale, unit)} "
@@ -710,18 +753,15 @@ def attribute(cmp_: TwinComparison) -> list[dict]:
         dem_shock, twin_shock = _agrees(dem, mb_dem), _agrees(twin, mb_twin)
         if dem_shock and twin_shock:
             return s + (". Both are compaction shocks (SPEC §4.8), so the difference is in v⁺ "
-                        "and δc: responsible, the terms that set them in the twin — "
-                        + _set_by(moves) + ".")
+                        "and δc, the twin's J term and outlet. " + ctx["verdict"])
         if dem_shock:
             return s + (". The DEM's stop is a compaction shock (SPEC §4.8); the twin's is not "
                         "(its column decelerates as a whole under the injection's gradient, "
-                        "g_eff in the J term): responsible, the J term's response, set in the "
-                        "twin by " + _set_by(moves) + ".")
+                        "g_eff in the J term): the J term's response. " + ctx["verdict"])
         return s + (f". The DEM's stop runs at {_ratio(dem, mb_dem):.3g} × its mass-balance "
                     f"speed (outside ×{AGREEMENT_FACTOR:g}), so the data do not identify it as "
-                    "a compaction shock; the twin's is "
-                    + ("" if twin_shock else "not one either, and is ")
-                    + "set by " + _set_by(moves) + ".")
+                    "a compaction shock" + ("" if twin_shock else ", nor the twin's") + ". "
+                    + ctx["verdict"])
 
     entry("decompaction front speed", "decompaction_m_s", 1.0, "m/s", decompaction_text)
     entry("blockage front speed", "blockage_m_s", 1.0, "m/s", blockage_text)
@@ -739,14 +779,22 @@ def attribute(cmp_: TwinComparison) -> list[dict]:
              f"{r_dem:.3g} Pa, twin {r_twin:.3g} Pa, against the trapped-air γp₀/(c(1−c)) = "
              f"{slope:.3g} Pa; the twin's moves with "
              + (", ".join(_sensitive(moves)) or "no single change by more than 15 %"))
+        held_dem, held_twin = med("dp_max_pa", 0), cmp_.static_dp_max_pa
+        if math.isfinite(held_dem) and math.isfinite(held_twin) and held_twin > 0:
+            s += (f"; the drained response itself: the DEM's largest δp there (the held column "
+                  f"under injection) is {held_dem:.3g} Pa against the static twin's "
+                  f"{held_twin:.3g} Pa (×{held_dem / held_twin:.3g}: how δp_out splits between the column and "
+                  "the outlet differs, a difference of the twin's set-up, not of the flow)")
         if ok:
             return s + ". Agrees."
         if _agrees(r_twin, r_dem):
-            return s + (". Responsible: the deficit (δc), i.e. the closure's decompaction; the "
-                        "pressure per unit δc (δp/δc, air drainage) is the same on both sides.")
-        return s + (". Responsible: δp/δc — the pressure per unit deficit differs, so the air "
-                    "response (drainage over the section, K) differs"
-                    + ("" if _agrees(d_twin, d_dem) else ", and the deficit too") + ".")
+            return s + (". The pressure per unit deficit (δp/δc, air drainage) is the same on both "
+                        "sides, so the deficit (δc), i.e. the closure's decompaction, differs. "
+                        + ctx["verdict"])
+        return s + (". The pressure per unit deficit (δp/δc) differs, so the air's response "
+                    "to the dilation (its drainage over the section and the outlet) differs"
+                    + ("" if _agrees(d_twin, d_dem) else ", and the deficit too") + ". "
+                    + ctx["verdict"])
 
     entry("pressure amplitude (flow part)", "dp_flow_min_pa", 1.0, "Pa", dp_text)
     return lines

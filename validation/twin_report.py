@@ -148,6 +148,8 @@ def twin_figures(cmp_: TwinComparison) -> dict:
             ax.errorbar(k - 0.08, d, yerr=err, fmt="o", color="tab:blue", label="DEM", ms=5)
         else:
             ax.plot(k - 0.08, d, "o", color="tab:blue", label="DEM")
+        if key.endswith("_m_s") and key != "q_mean_m_s":
+            ax.set_yscale("log")
         ax.plot(k + 0.08, t, "s", color="tab:red", label="twin")
         for name, run in cmp_.variants.items():
             by = {c.cycle: c for c in run.cycles}
@@ -156,8 +158,9 @@ def twin_figures(cmp_: TwinComparison) -> dict:
             ax.plot(k + 0.2, v, ".", ms=5, alpha=0.6, label=f"twin, {VARIANTS[name][0]}")
         ax.set_xlabel("cycle")
         ax.set_title(label, fontsize=10)
-    axes[0, 0].legend(fontsize=7)
-    fig.tight_layout()
+    handles, labels = axes[0, 0].get_legend_handles_labels()
+    fig.tight_layout(rect=(0, 0.07, 1, 1))
+    fig.legend(handles, labels, loc="lower center", ncol=4, fontsize=8, frameon=False)
     figs["cycles"] = _png(fig)
     return figs
 
@@ -280,8 +283,9 @@ def write_twin_report(cmp_: TwinComparison, out=None, title: str | None = None) 
     parts.append("<p class='note'>Cycle k of the twin beside cycle k of the DEM (one per "
                  "forcing period for a square wave). q̄: mean outlet rate from the cycle's start "
                  "to the next; peak v: median over the bed bins of each bin's peak speed; flow "
-                 f"part of δp at z = {cmp_.z_probe_m * 1e3:.3g} mm: δp minus the drained response "
-                 "δp_out(t)·z/L to the forcing; δp range: min … max of δp there.</p>")
+                 f"part of δp at z = {cmp_.z_probe_m * 1e3:.3g} mm: δp minus the twin's column held "
+                 "static under the same forcing (its drained response, edges of the square wave "
+                 "left out); δp range: min … max of δp there.</p>")
     parts.append(_table(_cycle_rows(cmp_), CYCLE_HEADER))
     parts.append(_img(figs["cycles"], "per-cycle quantities"))
     parts.append("<h2 id='attribution'>Where they disagree, and which term is responsible</h2>")
@@ -289,10 +293,11 @@ def write_twin_report(cmp_: TwinComparison, out=None, title: str | None = None) 
                  "1.3. The evidence is the twin rerun with one term changed at a time (table "
                  "below) and the regime number.</p>")
     att = cmp_.attribution
-    parts.append(_table([(a["quantity"], "yes" if a["agrees"] else ("—" if a["agrees"] is None
-                                                                     else "no"),
-                          a["set_by"], a["line"]) for a in att],
-                        ("quantity", "agrees", "in the twin set by", "evidence"),
+    parts.append(_table([(a["quantity"], _f(a["dem"]), _f(a["twin"]),
+                          "yes" if a["agrees"] else ("—" if a["agrees"] is None else "no"),
+                          a["set_by"], ", ".join(a["closed_by"]) or "—", a["line"]) for a in att],
+                        ("quantity", "DEM (SI)", "twin (SI)", "agrees", "the twin moves with",
+                         "one change that closes the gap", "evidence"),
                         cls=["ok" if a["agrees"] else ("warn" if a["agrees"] is False else "")
                              for a in att]))
     parts.append("<h2 id='variants'>The twin with one term changed at a time</h2>")
