@@ -15,7 +15,8 @@ The twin's parameters (:func:`twin_setup`), each from the run directory
   (how much of δp_out the column and the cone each carry) is the DEM's, and the air law's
   g_eff acts on the grains in the cone over h. Without that column the tube model's orifice
   defaults (ℓ_o = δ, area (δ/2R)²) stay;
-- cells: the DEM's bin width (so both records have the same resolution), at most L/8;
+- cells: ``CELLS_PER_BIN`` cells per bin of the DEM (its bin width, at most L/8), the record
+  averaged back onto those bins, so both records are read at the same resolution;
 - outlet: the air law of continuum/tube.py at the DEM's aperture δ (``[geometry] aperture_m``),
   its Beverloo q_B unless ``outlet_flux_m_s`` is given;
 - forcing: the ``[air]`` outlet forcing (waveform, amplitude, offset, period, duty, phase,
@@ -97,6 +98,11 @@ VARIANTS = {
     "dz_half": ("cell size / 2", "mesh"),
 }
 
+# The twin runs this many cells per bin of its record (the DEM's bin width): on one cell per
+# bin its q̄ and δp move by 20–40 % when the cells are halved, on four they settle (measured on
+# the 4 mm forced section; its fronts, pulled fronts of the local closure, keep moving, as
+# continuum/tube.py says).
+CELLS_PER_BIN = 4
 # a twin and a DEM value agree when their ratio is within this factor (or the twin's value is
 # inside the DEM's 95 % interval, for the front speeds)
 AGREEMENT_FACTOR = 1.3
@@ -107,6 +113,11 @@ TRANSIENT_GUARD = 2
 # a DEM column "starts at once" when its decompaction front crosses the air column within this
 # many pressure-diffusion times L²/D (module docstring)
 STEP_TRANSIT_FACTOR = 10.0
+# the outlet rate is averaged over this long before its stop after an injection is read
+OUTLET_SMOOTHING_S = 5e-4
+# ... and it has stopped when below this fraction of its peak in the cycle (the DEM's cone
+# keeps creeping at 10–20 % of its peak under injection)
+OUTLET_STOP_FRACTION = 0.25
 # a variant "moves" a quantity when it changes it by more than this fraction
 SENSITIVITY = 0.15
 
@@ -125,6 +136,12 @@ class TwinSetup:
     sample_interval_s: float
     regime_number: float
     permeability_model: str
+    cells_per_bin: int = 1
+
+    @property
+    def n_bins(self) -> int:
+        """Bins of the twin's record (each the mean of ``cells_per_bin`` cells)."""
+        return self.params.n_cells // self.cells_per_bin
 
     def as_dict(self) -> dict:
         out = dataclasses.asdict(self)
@@ -161,7 +178,8 @@ def static_c_max(fields: Fields) -> float:
 
 
 def twin_setup(fields: Fields, config: Mapping, J: float, j_source: str = "given", *,
-               outlet_flux_m_s: float | None = None, **changes) -> TwinSetup:
+               outlet_flux_m_s: float | None = None, cells_per_bin: int | None = None,
+               **changes) -> TwinSetup:
     """The twin of the section whose ``fields`` and resolved ``config`` are given.
 
     Parameters
@@ -174,6 +192,8 @@ def twin_setup(fields: Fields, config: Mapping, J: float, j_source: str = "given
         The closure's J for the twin.
     outlet_flux_m_s : float, optional
         q_B of the outlet law (default: Beverloo's at the aperture).
+    cells_per_bin : int, optional
+        Cells of the twin per bin of its record (default ``CELLS_PER_BIN``).
     changes
         Any other :class:`continuum.tube.TubeParams` field, overriding the mirror.
     """
@@ -194,6 +214,9 @@ def twin_setup(fields: Fields, config: Mapping, J: float, j_source: str = "given
                    "outlet_area_fraction": min(1.0, float(aperture) /
                                                (2.0 * fields.tube_radius_m))}
     c_max = static_c_max(fields)
+    k = CELLS_PER_BIN if cells_per_bin is None else int(cells_per_bin)
+    require_range("cells_per_bin", k, 1, 64)
+    n_bins = max(8, int(round(length / fields.bin_width_m)))
     forcing = {k: air[k] for k in FORCING_KEYS if k in air and air[k] is not None}
     forcing.setdefault("outlet_forcing", "none")
     if forcing["outlet_forcing"] not in OUTLET_FORCINGS:
@@ -206,7 +229,7 @@ def twin_setup(fields: Fields, config: Mapping, J: float, j_source: str = "given
     p0 = float(air.get("p0_pa", fields.p0_pa))
     kwargs = dict(
         tube_length_m=length, tube_radius_m=fields.tube_radius_m,
-        cell_size_m=min(fields.bin_width_m, length / 8.0), mobility_prefactor=float(J),
+        cell_size_m=length / (n_bins * k), mobility_prefactor=float(J),
         c_max=c_max, permeability_m2=None if fixed is None else float(fixed),
         permeability_scale=float(air.get("permeability_scale", 1.0)),
         grain_density_kg_m3=fields.grain_density_kg_m3,
@@ -228,7 +251,7 @@ def twin_setup(fields: Fields, config: Mapping, J: float, j_source: str = "given
                      column_length_m=bottom, outlet_open_time_s=fields.outlet_open_time_s,
                      duration_s=float(fields.time_s[-1] - fields.outlet_open_time_s),
                      sample_interval_s=fields.sample_interval_s, regime_number=regime,
-                     permeability_model=model)
+                     permeability_model=model, cells_per_bin=k)
 
 
 def run_twin(setup: TwinSetup, fields: Fields | None = None, n_before: int = 20):
@@ -246,7 +269,11 @@ def run_twin(setup: TwinSetup, fields: Fields | None = None, n_before: int = 20)
     nb = int(n_before)
     time = np.concatenate([t0 - dt * np.arange(nb, 0, -1), t0 + res.time_s])
 
-    def pad(a):
+    k = setup.cells_per_bin
+    n_bins = p.n_cells // k
+
+    def pad(a):          # the static samples before the opening; cells averaged into bins
+        a = a[:, :n_bins * k].reshape(a.shape[0], n_bins, k).mean(axis=2)
         return np.concatenate([np.repeat(a[:1], nb, axis=0), a], axis=0)
 
     probe_z = fields.probe_z_m if fields is not None else np.array([0.5 * p.tube_length_m])
@@ -255,10 +282,12 @@ def run_twin(setup: TwinSetup, fields: Fields | None = None, n_before: int = 20)
     params = {k: getattr(p, k) for k in FORCING_KEYS}
     summary = {"air": {"params": params}, "outlet": {},
                "twin": {"n_steps": res.n_steps, "wall_time_s": res.wall_time_s}}
-    twin = Fields(time_s=time, z_m=res.z_m, particle_fraction=pad(res.particle_fraction),
+    width = p.dz_m * k
+    twin = Fields(time_s=time, z_m=(np.arange(n_bins) + 0.5) * width,
+                  particle_fraction=pad(res.particle_fraction),
                   grain_velocity_m_s=pad(res.grain_velocity_m_s),
                   pressure_pa=pad(res.pressure_pa), probe_z_m=probe_z,
-                  outlet_open_time_s=t0, bin_width_m=p.dz_m, p0_pa=p.p0_pa,
+                  outlet_open_time_s=t0, bin_width_m=width, p0_pa=p.p0_pa,
                   tube_radius_m=p.tube_radius_m, grain_density_kg_m3=p.grain_density_kg_m3,
                   section_length_m=p.tube_length_m, outlet_z_m=p.tube_length_m,
                   summary=summary, probes={"time_s": time, "q_m_s": q_out},
@@ -286,6 +315,7 @@ class CycleMeasures:
     dp_max_pa: float
     dp_flow_min_pa: float
     mass_balance_m_s: float = math.nan
+    outlet_stop_s: float = math.nan       # injection onset → outlet q below 25 % of its peak
 
     def as_dict(self) -> dict:
         out = dataclasses.asdict(self)
@@ -302,6 +332,33 @@ def _outlet_rate(fields: Fields) -> tuple[np.ndarray, np.ndarray]:
         return np.zeros(0), np.zeros(0)
     ok = np.isfinite(q)
     return np.asarray(t)[ok], np.asarray(q)[ok]
+
+
+def _injection_onsets(fields: Fields) -> np.ndarray:
+    """Times (s, the record's clock) where a square forcing switches to injection."""
+    try:
+        params = fields.summary["air"]["params"]
+    except (KeyError, TypeError):
+        return np.zeros(0)
+    if params.get("outlet_forcing") != "square" or not fields.opened:
+        return np.zeros(0)
+    period, phase = float(params["outlet_period_s"]), float(params.get("outlet_phase", 0.0))
+    span = fields.time_s[-1] - fields.outlet_open_time_s
+    k = np.arange(0, int(span / period) + 3)
+    tau = (k - phase) * period
+    return fields.outlet_open_time_s + tau[(tau > 0) & (tau < span)]
+
+
+def _outlet_stop(tq, q, in_window, injections, t0, t1) -> float:
+    """From the cycle's injection onset to the outlet rate falling below
+    ``OUTLET_STOP_FRACTION`` of its peak in the cycle, s (NaN without an injection or a stop in
+    the window)."""
+    inj = injections[(injections > t0) & (injections < t1)]
+    if inj.size == 0 or not in_window.any():
+        return math.nan
+    peak = float(np.max(q[in_window]))
+    after = np.flatnonzero(in_window & (tq >= inj[0]) & (q < OUTLET_STOP_FRACTION * peak))
+    return float(tq[after[0]] - inj[0]) if after.size and peak > 0 else math.nan
 
 
 def _mass_balance(v_peak: float, deficit: float, c_static: float) -> float:
@@ -352,6 +409,12 @@ def cycle_measures(fields: Fields, dp_static=None, rule: FrontRule | None = None
         else fields.particle_fraction[:, bins].max(axis=0)
     deficit = np.mean(c_ref[None, :] - fields.particle_fraction[:, bins], axis=1)
     tq, q = _outlet_rate(fields)
+    if tq.size > 1:        # the DEM counts beads through the aperture: a 0.5 ms mean
+        n = max(1, int(round(OUTLET_SMOOTHING_S / float(np.median(np.diff(tq))))))
+        q_smooth = np.convolve(q, np.ones(n) / n, mode="same") if q.size > n else q
+    else:
+        q_smooth = q
+    injections = _injection_onsets(fields)
     out = []
     for i, r in enumerate(rows):
         t1 = rows[i + 1].start_s if i + 1 < len(rows) else fields.time_s[-1]
@@ -372,7 +435,8 @@ def cycle_measures(fields: Fields, dp_static=None, rule: FrontRule | None = None
             dp_flow_min_pa=float(np.nanmin(dp_flow[w])) if np.isfinite(dp_flow[w]).any()
             else math.nan,
             mass_balance_m_s=_mass_balance(float(np.median(v.max(axis=0))),
-                                           float(deficit[w].max()), float(np.median(c_ref)))))
+                                           float(deficit[w].max()), float(np.median(c_ref))),
+            outlet_stop_s=_outlet_stop(tq, q_smooth, wq, injections, r.start_s, t1)))
     return out, rows
 
 
@@ -480,7 +544,7 @@ def dem_j(run_dir) -> tuple[float, str]:
 
 
 def compare_twin(run_dir, J: float | None = None, variants: bool = True,
-                 progress=None) -> TwinComparison:
+                 progress=None, cells_per_bin: int | None = None) -> TwinComparison:
     """Build the twin of the run in ``run_dir``, run it (and its variants), compare per cycle."""
     def step(msg):
         if progress is not None:
@@ -497,7 +561,7 @@ def compare_twin(run_dir, J: float | None = None, variants: bool = True,
         J, source = dem_j(run_dir)
     else:
         source = "given (--J)"
-    setup = twin_setup(dem, config, J, source)
+    setup = twin_setup(dem, config, J, source, cells_per_bin=cells_per_bin)
     step(f"twin: {setup.params.n_cells} cells over {setup.column_length_m * 1e3:.3g} mm, "
          f"{setup.duration_s * 1e3:.4g} ms")
     z_probe = probe_depth(dem)
@@ -525,8 +589,8 @@ def compare_twin(run_dir, J: float | None = None, variants: bool = True,
                 s = dataclasses.replace(setup, params=fp.replace(
                     permeability_scale=0.01 * fp.permeability_scale))
             else:
-                s = dataclasses.replace(setup, params=fp.replace(
-                    cell_size_m=0.5 * fp.dz_m))
+                s = dataclasses.replace(setup, cells_per_bin=2 * setup.cells_per_bin,
+                                        params=fp.replace(cell_size_m=0.5 * fp.dz_m))
             runs[name] = _twin_run(name, label, s, dem,
                                    None if name in ("K_x0.01", "dz_half") else dp_static)
     out = TwinComparison(run_dir=str(run_dir), dem_fields=dem, dem_cycles=dem_cycles,
@@ -576,11 +640,15 @@ _TERM = {"closure": "the J term", "outlet": "the outlet law", "air": "air diffus
          "mesh": "the cell size"}
 
 
+def _mesh_caveat(moves: dict) -> str:
+    mesh = moves.get("dz_half", math.nan)
+    return (f" The twin is not mesh-converged here (cell size / 2 moves it {100 * mesh:+.0f} %)."
+            if math.isfinite(mesh) and abs(mesh) > SENSITIVITY else "")
+
+
 def _verdict(closers: list, moves: dict) -> str:
     """The responsible term as far as one change at a time tells (module docstring)."""
-    mesh = moves.get("dz_half", math.nan)
-    caveat = (f" The twin is not mesh-converged here (cell size / 2 moves it {100 * mesh:+.0f} %)."
-              if math.isfinite(mesh) and abs(mesh) > SENSITIVITY else "")
+    caveat = _mesh_caveat(moves)
     terms = {}
     for n in closers:
         if VARIANTS[n][1] != "mesh":
@@ -601,9 +669,9 @@ def _verdict(closers: list, moves: dict) -> str:
     if not finite:
         return "No variant to tell which term is responsible." + caveat
     top = max(finite, key=lambda n: abs(finite[n]))
-    return (f"No single change of J, q_B or K brings the twin within ×{AGREEMENT_FACTOR:g}; it "
-            f"moves most with {VARIANTS[top][0]} ({100 * finite[top]:+.0f} %), so the gap is not "
-            "one term of the closure's size." + caveat)
+    return (f"No single change of J, q_B or K brings the twin within ×{AGREEMENT_FACTOR:g} (it "
+            f"moves most with {VARIANTS[top][0]}, {100 * finite[top]:+.0f} %): the gap is not a "
+            "matter of these terms' values." + caveat)
 
 
 def _cycles(ks) -> str:
@@ -649,6 +717,7 @@ def attribute(cmp_: TwinComparison) -> list[dict]:
         moves = _moves(cmp_, key)
         closers = [] if ok or ok is None else _closers(cmp_, key, dem)
         ctx["verdict"] = _verdict(closers, moves)
+        ctx["caveat"] = _mesh_caveat(moves)
         lines.append({"quantity": quantity, "key": key, "dem": dem, "twin": twin,
                       "agrees": ok, "set_by": _set_by(moves),
                       "closed_by": [VARIANTS[n][0] for n in closers],
@@ -675,7 +744,7 @@ def attribute(cmp_: TwinComparison) -> list[dict]:
             s += (f"; with q_B set to the DEM's peak rate the twin gives {fixed_q * 1e3:.3g} mm/s"
                   f" ({'now within' if _agrees(fixed_q, dem) else 'still outside'} ×"
                   f"{AGREEMENT_FACTOR:g} of the DEM)")
-        return s + (". Agrees." if ok else ". " + ctx["verdict"])
+        return s + (". Agrees." + ctx["caveat"] if ok else ". " + ctx["verdict"])
 
     entry("flow rate q̄ per cycle", "q_mean_m_s", 1e3, "mm/s", q_text)
 
@@ -686,6 +755,7 @@ def attribute(cmp_: TwinComparison) -> list[dict]:
                 return head + "; not compared (no stop detected on one side)."
             p = setup.params
             s = head
+            half = None
             if p.outlet_forcing == "square" and p.outlet_period_s:
                 half = (1 - p.outlet_duty) * p.outlet_period_s
                 s += (f"; the suction lasts {half * 1e3:.3g} ms, so the "
@@ -693,7 +763,23 @@ def attribute(cmp_: TwinComparison) -> list[dict]:
                       f"{(twin - half) * 1e3:+.3g} ms into the injection")
             s += "; the twin's T_f moves with " + (", ".join(_sensitive(moves)) or
                                                   "no single change by more than 15 %")
-            return s + (". Agrees." if ok else ". " + ctx["verdict"])
+            stop_dem, stop_twin = med("outlet_stop_s", 0), med("outlet_stop_s", 1)
+            lag = None
+            if where == "bottom" and math.isfinite(stop_dem) and math.isfinite(stop_twin):
+                s += (f"; after the injection begins the outlet rate falls below a quarter of its "
+                      f"peak in {stop_dem * 1e3:.3g} ms in the DEM, {stop_twin * 1e3:.3g} ms in "
+                      "the twin")
+                lag = stop_dem - stop_twin
+            if ok:
+                return s + ". Agrees." + ctx["caveat"]
+            if lag is not None and half is not None and abs(lag) > 0.5 * abs(dem - twin):
+                s += (". Responsible: the outlet law — the twin's q_out = q_B √(g_eff/g) is "
+                      "algebraic in the orifice's g_eff, so its outlet stops as soon as the "
+                      "injection's overpressure reaches the orifice, while the DEM's cone "
+                      "discharges for longer (the grains there decelerate over "
+                      f"{stop_dem * 1e3:.3g} ms), and the bottom bins stop with the outlet")
+                return s + ". " + ctx["verdict"]
+            return s + ". " + ctx["verdict"]
         return text
 
     entry("flowing time T_f, top quarter", "flow_time_top_s", 1e3, "ms",
@@ -728,7 +814,7 @@ def attribute(cmp_: TwinComparison) -> list[dict]:
         s += ("; the twin's front moves with " + (", ".join(_sensitive(moves)) or
                                                   "no single change by more than 15 %"))
         if ok:
-            return s + ". Agrees."
+            return s + ". Agrees." + ctx["caveat"]
         s += ". Responsible: the J term — at c = c_max it gives a = J (c_max − c) g_eff = 0, " \
              "so the twin's column can only start from the deficit the outlet opens, at the " \
              f"closure's own front speed (set in the twin by {_set_by(moves)})"
@@ -749,7 +835,7 @@ def attribute(cmp_: TwinComparison) -> list[dict]:
              "the twin's front moves with " + (", ".join(_sensitive(moves)) or
                                                "no single change by more than 15 %"))
         if ok:
-            return s + ". Agrees."
+            return s + ". Agrees." + ctx["caveat"]
         dem_shock, twin_shock = _agrees(dem, mb_dem), _agrees(twin, mb_twin)
         if dem_shock and twin_shock:
             return s + (". Both are compaction shocks (SPEC §4.8), so the difference is in v⁺ "
@@ -786,7 +872,7 @@ def attribute(cmp_: TwinComparison) -> list[dict]:
                   f"{held_twin:.3g} Pa (×{held_dem / held_twin:.3g}: how δp_out splits between the column and "
                   "the outlet differs, a difference of the twin's set-up, not of the flow)")
         if ok:
-            return s + ". Agrees."
+            return s + ". Agrees." + ctx["caveat"]
         if _agrees(r_twin, r_dem):
             return s + (". The pressure per unit deficit (δp/δc, air drainage) is the same on both "
                         "sides, so the deficit (δc), i.e. the closure's decompaction, differs. "

@@ -224,7 +224,8 @@ def _cycle_rows(cmp_: TwinComparison) -> list:
         for key, scale, ci in (("decompaction_m_s", 1.0, "decompaction_ci_m_s"),
                                ("blockage_m_s", 1.0, "blockage_ci_m_s"),
                                ("flow_time_top_s", 1e3, None), ("flow_time_bottom_s", 1e3, None),
-                               ("q_mean_m_s", 1e3, None), ("v_peak_m_s", 1e3, None),
+                               ("q_mean_m_s", 1e3, None), ("outlet_stop_s", 1e3, None),
+                               ("v_peak_m_s", 1e3, None),
                                ("dp_flow_min_pa", 1.0, None)):
             cells.extend(pair(key, scale, ci))
         dr = f"{_f(d.dp_min_pa)} … {_f(d.dp_max_pa)}"
@@ -238,7 +239,8 @@ CYCLE_HEADER = ("cycle", "regime L·v_s/D",
                 "decompaction DEM (m/s) [95 %]", "twin",
                 "blockage DEM (m/s) [95 %]", "twin",
                 "T_f top DEM (ms)", "twin", "T_f bottom DEM (ms)", "twin",
-                "q̄ DEM (mm/s)", "twin", "peak v DEM (mm/s)", "twin",
+                "q̄ DEM (mm/s)", "twin", "outlet stop after injection DEM (ms)", "twin",
+                "peak v DEM (mm/s)", "twin",
                 "δp flow part min DEM (Pa)", "twin", "δp range DEM (Pa)", "twin")
 
 
@@ -282,7 +284,9 @@ def write_twin_report(cmp_: TwinComparison, out=None, title: str | None = None) 
     parts.append("<h2 id='cycles'>Cycle by cycle</h2>")
     parts.append("<p class='note'>Cycle k of the twin beside cycle k of the DEM (one per "
                  "forcing period for a square wave). q̄: mean outlet rate from the cycle's start "
-                 "to the next; peak v: median over the bed bins of each bin's peak speed; flow "
+                 "to the next; outlet stop: from the injection's onset to the outlet rate (0.5 ms mean) "
+                 "falling below a quarter of its peak in the cycle; peak v: median over the bed "
+                 "bins of each bin's peak speed; flow "
                  f"part of δp at z = {cmp_.z_probe_m * 1e3:.3g} mm: δp minus the twin's column held "
                  "static under the same forcing (its drained response, edges of the square wave "
                  "left out); δp range: min … max of δp there.</p>")

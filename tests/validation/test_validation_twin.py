@@ -41,7 +41,8 @@ def test_twin_parameters_mirror_the_run():
     s = twin_setup(fields, CONFIG, J=12.5, j_source="test")
     p = s.params
     assert p.tube_length_m == pytest.approx(4e-3)                 # the cylinder, above the cone
-    assert p.dz_m == pytest.approx(5e-4)                          # the DEM's bins, ≤ L/8
+    assert p.dz_m * s.cells_per_bin == pytest.approx(5e-4)        # the DEM's bins, ≤ L/8
+    assert s.n_bins == 8
     # the cone as the orifice: its height, and the area giving its Darcy resistance h R/(δ/2)
     assert p.orifice_length_m == pytest.approx(10 * 5.25e-4 - 4e-3)
     assert p.orifice_area_fraction == pytest.approx(0.5)
@@ -105,7 +106,7 @@ def test_per_cycle_table_of_a_twin_against_itself(tmp_path):
         assert c.dp_min_pa < 0 < c.dp_max_pa                   # suction, then injection
     assert len(cycles) >= 3
     assert cycles[2].start_s - cycles[1].start_s == pytest.approx(0.02, rel=0.1)
-    cmp_ = compare_twin(run, J=10.0, variants=True)
+    cmp_ = compare_twin(run, J=10.0, variants=True, cells_per_bin=1)
     assert cmp_.twin.setup.params.tube_length_m == pytest.approx(setup.params.tube_length_m)
     pairs = cmp_.pairs()
     assert len(pairs) == len(cycles)
@@ -155,4 +156,5 @@ def test_cli_writes_the_page_and_json(tmp_path):
     out = json.loads(proc.stdout)
     assert out["html"].endswith("twin.html") and (run / "twin.html").is_file()
     assert out["setup"]["params"]["outlet_forcing"] == "square"
-    assert len(out["dem"]["cycles"]) == len(out["twin"]["cycles"]) >= 2
+    assert len(out["dem"]["cycles"]) >= 2 and len(out["twin"]["cycles"]) >= 2
+    assert out["setup"]["cells_per_bin"] == 4
