@@ -161,9 +161,15 @@ def write_batch_report(batch_dir, out=None) -> Path:
     parts.append("<h2>Results table</h2>")
     cols = ["run", "status"] + swept + ["j", "j_ci_lo", "j_ci_hi", "decompaction_speed_m_s",
                                         "blockage_speed_m_s", "regime_number", "q_m_s",
-                                        "packing_fraction", "wall_time_s", "notes"]
+                                        "packing_fraction", "twin_q_m_s",
+                                        "twin_decompaction_speed_m_s", "twin_blockage_speed_m_s",
+                                        "twin_disagreements", "wall_time_s", "notes"]
     rows = [[_fmt(r[c]) if c in r else "" for c in cols] for _, r in table.iterrows()]
     parts.append(_table(rows, cols))
+    parts.append("<p class='note'>twin_*: the section's continuum twin (validation/twin.py), "
+                 "medians over its cycles; twin_disagreements counts the quantities (of q̄, T_f "
+                 "top and bottom, the two fronts and the flow part of δp) outside ×1.3 of the "
+                 "DEM's. Each run directory holds its twin.html, cycle by cycle.</p>")
     failed = table[table["status"] == "failed"]
     if len(failed):
         parts.append("<h2>Failed runs</h2>")

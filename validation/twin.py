@@ -684,6 +684,8 @@ def _sensitive(moves: dict) -> list[str]:
 
 
 def _set_by(moves: dict) -> str:
+    if not any(math.isfinite(m) for m in moves.values()):
+        return "not tested (no variants run)"
     terms = {VARIANTS[n][1] for n, m in moves.items() if math.isfinite(m) and abs(m) > SENSITIVITY}
     names = {"closure": "the J term", "outlet": "the outlet law", "air": "air diffusion (K)",
              "mesh": "the cell size (not converged)"}
@@ -869,7 +871,8 @@ def attribute(cmp_: TwinComparison) -> list[dict]:
         if math.isfinite(held_dem) and math.isfinite(held_twin) and held_twin > 0:
             s += (f"; the drained response itself: the DEM's largest δp there (the held column "
                   f"under injection) is {held_dem:.3g} Pa against the static twin's "
-                  f"{held_twin:.3g} Pa (×{held_dem / held_twin:.3g}: how δp_out splits between the column and "
+                  f"{held_twin:.3g} Pa (×{held_dem / held_twin:.3g}: how δp_out splits "
+                  "between the column and "
                   "the outlet differs, a difference of the twin's set-up, not of the flow)")
         if ok:
             return s + ". Agrees." + ctx["caveat"]

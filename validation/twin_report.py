@@ -284,10 +284,10 @@ def write_twin_report(cmp_: TwinComparison, out=None, title: str | None = None) 
     parts.append("<h2 id='cycles'>Cycle by cycle</h2>")
     parts.append("<p class='note'>Cycle k of the twin beside cycle k of the DEM (one per "
                  "forcing period for a square wave). q̄: mean outlet rate from the cycle's start "
-                 "to the next; outlet stop: from the injection's onset to the outlet rate (0.5 ms mean) "
-                 "falling below a quarter of its peak in the cycle; peak v: median over the bed "
-                 "bins of each bin's peak speed; flow "
-                 f"part of δp at z = {cmp_.z_probe_m * 1e3:.3g} mm: δp minus the twin's column held "
+                 "to the next; outlet stop: from the injection's onset to the outlet rate "
+                 "(0.5 ms mean) falling below a quarter of its peak in the cycle; peak v: median "
+                 "over the bed bins of each bin's peak speed; flow part of δp at z = "
+                 f"{cmp_.z_probe_m * 1e3:.3g} mm: δp minus the twin's column held "
                  "static under the same forcing (its drained response, edges of the square wave "
                  "left out); δp range: min … max of δp there.</p>")
     parts.append(_table(_cycle_rows(cmp_), CYCLE_HEADER))
