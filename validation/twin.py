@@ -20,7 +20,8 @@ The twin's parameters (:func:`twin_setup`), each from the run directory
 - outlet: the air law of continuum/tube.py at the DEM's aperture δ (``[geometry] aperture_m``),
   its Beverloo q_B unless ``outlet_flux_m_s`` is given;
 - forcing: the ``[air]`` outlet forcing (waveform, amplitude, offset, period, duty, phase,
-  table), the DEM's p₀, γ, bead diameter, viscosity;
+  table) on top of its ``bottom_pressure_pa``, ``top_pressure_pa`` as the hopper's pressure,
+  the DEM's p₀, γ, bead diameter, viscosity (a closed end is refused: the twin's are open);
 - permeability: the DEM's model (Carman–Kozeny or fixed K) times its ``permeability_scale``;
 - c_max: the DEM's static packing, the median particle fraction of its bed bins before the
   outlet opened (validation/fronts.py ``bed_bins``);
@@ -224,9 +225,22 @@ def twin_setup(fields: Fields, config: Mapping, J: float, j_source: str = "given
     for key in ("outlet_table_time_s", "outlet_table_pressure_pa"):
         if key in forcing:
             forcing[key] = tuple(float(x) for x in forcing[key])
+    if air.get("bottom_boundary", "open") != "open" or air.get("top_boundary", "open") != "open":
+        raise ParameterError("RUN_DIR", fields.source or "fields", "a run whose air column is "
+                             "open at both ends (the twin's hopper and outlet are)")
+    p0 = float(air.get("p0_pa", fields.p0_pa))
+    bottom_p = air.get("bottom_pressure_pa")
+    if bottom_p is not None and float(bottom_p) != p0:
+        # a constant outlet pressure: the forcing's offset, or a constant table without one
+        shift = float(bottom_p) - p0
+        if forcing["outlet_forcing"] == "none":
+            forcing = {"outlet_forcing": "table", "outlet_table_time_s": (0.0, 1.0),
+                       "outlet_table_pressure_pa": (shift, shift)}
+        else:
+            forcing["outlet_offset_pa"] = float(forcing.get("outlet_offset_pa", 0.0)) + shift
+    top_p = air.get("top_pressure_pa")
     model = str(air.get("permeability", "carman_kozeny"))
     fixed = air.get("permeability_m2") if model == "fixed" else None
-    p0 = float(air.get("p0_pa", fields.p0_pa))
     kwargs = dict(
         tube_length_m=length, tube_radius_m=fields.tube_radius_m,
         cell_size_m=length / (n_bins * k), mobility_prefactor=float(J),
@@ -237,6 +251,7 @@ def twin_setup(fields: Fields, config: Mapping, J: float, j_source: str = "given
         gamma=float(air.get("gamma", rel.GAMMA_AIR)), p0_pa=p0,
         air_viscosity_pa_s=float(air.get("viscosity_pa_s", rel.AIR_VISCOSITY_PA_S)),
         outlet_aperture_m=float(aperture), outlet_law="air",
+        hopper_pressure_pa=None if top_p is None else float(top_p),
         outlet_flux_max_m_s=outlet_flux_m_s, **orifice, **forcing)
     kwargs.update(changes)
     params = TubeParams(**kwargs)

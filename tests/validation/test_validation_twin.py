@@ -62,10 +62,20 @@ def test_twin_parameters_mirror_the_run():
                                "permeability_m2": 2e-12, "permeability_scale": 0.01}}
     p2 = twin_setup(fields, fixed, J=1.0).params
     assert p2.permeability_m2 == 2e-12 and p2.permeability_scale == 0.01
+    # constant end pressures: the outlet's shifts the forcing, the top's is the hopper's
+    ends = {**CONFIG, "air": {**CONFIG["air"], "bottom_pressure_pa": 1e5 + 10.0,
+                              "top_pressure_pa": 1e5 - 5.0}}
+    p3 = twin_setup(fields, ends, J=1.0).params
+    assert p3.outlet_offset_pa == 40.0 and p3.hopper_pressure_pa == 1e5 - 5.0
+    still = {**CONFIG, "air": {"bottom_pressure_pa": 1e5 + 10.0}}
+    p4 = twin_setup(fields, still, J=1.0).params
+    assert p4.outlet_pressure_pa(np.array([0.0, 0.3])) == pytest.approx([1e5 + 10.0] * 2)
 
 
 @pytest.mark.parametrize("bad", [{"J": -1.0}, {"config": {"air": CONFIG["air"]}},
-                                 {"config": {"geometry": CONFIG["geometry"]}}])
+                                 {"config": {"geometry": CONFIG["geometry"]}},
+                                 {"config": {**CONFIG, "air": {**CONFIG["air"],
+                                                               "bottom_boundary": "closed"}}}])
 def test_twin_setup_refuses_what_it_cannot_mirror(bad):
     fields = _dem_like_fields()
     with pytest.raises(ParameterError):
