@@ -50,3 +50,22 @@ def test_forced_section_stops_and_restarts(tmp_path):
     p0 = slabs.p0_pa
     assert set(np.round(slabs.outlet_pressure_pa - p0, 6)) == {0.0, -15.0, 75.0}
     assert np.all(slabs.count[:, 1] == slabs.count[0, 1])      # a slab high in the tube
+    _check_twin(run)
+
+
+def _check_twin(run):
+    """The section's continuum twin (validation/twin.py) on the real run: the forcing and the
+    outlet mirrored, cycles read like the DEM's, the flow rate of the right size."""
+    from validation.twin import compare_twin
+    cmp_ = compare_twin(run, variants=False)
+    p = cmp_.twin.setup.params
+    for key in ("outlet_forcing", "outlet_amplitude_pa", "outlet_offset_pa", "outlet_period_s",
+                "outlet_duty", "outlet_phase"):
+        assert getattr(p, key) == FORCED["air"][key], key
+    assert p.outlet_aperture_m == FORCED["geometry"]["aperture_m"]
+    assert p.tube_length_m == pytest.approx(FORCED["geometry"]["section_length_m"])
+    assert len(cmp_.twin.cycles) >= 2 and len(cmp_.dem_cycles) >= 2
+    matched = [t for _, t in cmp_.pairs() if t is not None]
+    assert len(matched) >= 2
+    q = next(a for a in cmp_.attribution if a["key"] == "q_mean_m_s")
+    assert 0.5 < q["twin"] / q["dem"] < 2.0, q
