@@ -31,9 +31,13 @@ def test_restart_threshold_to_zero_gives_back_the_plain_air_outlet():
     tiny = run_tube(TubeParams(tube_length_m=0.4, outlet_restart_g_ratio=1e-6), 0.3, 2e-3)
     small = run_tube(TubeParams(tube_length_m=0.4, outlet_restart_g_ratio=0.05), 0.3, 2e-3)
     assert base.info["outlet_blockages"] > 10                  # the plain outlet does stop
-    # r → 0: a blocked outlet restarts as soon as g_eff > 0, exactly the plain law
-    np.testing.assert_array_equal(tiny.particle_fraction, base.particle_fraction)
-    np.testing.assert_array_equal(tiny.pressure_pa, base.pressure_pa)
+    # r → 0: a blocked outlet restarts as soon as g_eff > 0. Not bit for bit the plain law:
+    # that one restarts whenever the orifice's flux law gives q > 0, which counts the
+    # inflow's momentum, so on the rare steps where the inflow pushes a bed at g_eff ≤ 0 the
+    # two differ, and an intermittent flow carries a difference on. The discharge agrees.
+    assert tiny.grain_volume_out_m == pytest.approx(base.grain_volume_out_m, rel=0.005)
+    assert abs(tiny.info["outlet_blockages"] - base.info["outlet_blockages"]) \
+        <= 0.2 * base.info["outlet_blockages"]
     # a small threshold changes the discharged volume only slightly
     assert small.grain_volume_out_m == pytest.approx(base.grain_volume_out_m, rel=0.01)
 
