@@ -105,6 +105,7 @@ import math
 import time
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 from numba import njit, prange
 
@@ -502,14 +503,18 @@ def integrate_bubble(c_init, v_init, p_init, nf, dxi, t_end, snap_times, J, k_pe
 @njit(cache=True, parallel=True, fastmath=_FASTMATH, error_model="numpy")
 def _integrate_batch(c_init, v_init, p_init, nf, dxi, t_end, snap_times, J, k_perm, c_max,
                      gamma, p_amb, eta, g, rho, local_diffusivity, diffusion_in_flowing,
-                     safety, scheme, snap_c, snap_v, snap_p, hist, offsets, rows, status):
+                     safety, scheme, snap_c, snap_v, snap_p, hist, offsets, order, rows,
+                     status):
     """Run ``integrate_bubble`` for each row r of the per-run arrays in parallel (prange).
 
     c_init, v_init : (nr, n); p_init : (nr, n+1); J, k_perm, c_max : (nr,);
     snap_* : (nr, ns, ·); hist : (Σm_r, N_HIST), run r owning rows
-    offsets[r]:offsets[r+1] (each run gets its own length); rows, status : (nr,) outputs.
+    offsets[r]:offsets[r+1] (each run gets its own length); order : (nr,) the runs in the
+    order they are handed out (longest first, see :func:`run_bubble_batch`); rows, status :
+    (nr,) outputs.
     """
-    for r in prange(c_init.shape[0]):
+    for q in prange(order.shape[0]):
+        r = order[q]
         nrow, st = integrate_bubble(c_init[r], v_init[r], p_init[r], nf, dxi, t_end,
                                     snap_times, J[r], k_perm[r], c_max[r], gamma, p_amb,
                                     eta, g, rho, local_diffusivity, diffusion_in_flowing,
@@ -598,6 +603,9 @@ def initial_profiles(params: BubbleParams):
 
 def _sorted_unique(x, y):
     """Sort (x, y) by x and drop repeated x (keeps interpolation well defined)."""
+    step = np.diff(x)
+    if np.all(step > 0):            # the usual case (the front only rises): nothing to do
+        return x, y
     order = np.argsort(x, kind="stable")
     x, y = x[order], y[order]
     keep = np.concatenate(([True], np.diff(x) > 0))
@@ -623,7 +631,10 @@ def amplification(time_s, distance_m, amplitude_pa, transient_s, definition, win
     if s.size < 3 or s[-1] - s[0] < window_m:
         return float("nan")
     if definition == "fit":
-        return float(np.polyfit(s - s[0], a, 1)[0])
+        # least-squares slope in closed form, about the means: np.polyfit's answer to
+        # round-off, without building a Vandermonde matrix and its SVD for every run
+        ds = s - s.mean()
+        return float(np.dot(ds, a - a.mean()) / np.dot(ds, ds))
     if definition == "secant":
         return float((a[-1] - a[0]) / (s[-1] - s[0]))
     starts = np.arange(s[0], s[-1] - window_m + 1e-15, 0.25 * window_m)
@@ -799,30 +810,33 @@ def _estimate_rows(params: BubbleParams) -> int:
 
 def _finish(params, hist, rows, snap_c, snap_v, snap_p, wall):
     """Build a BubbleResult from one run's raw kernel outputs."""
-    h = hist[:rows]
+    # one pass to a (N_HIST, rows) copy: each series is then a contiguous row of an array
+    # the result owns (no strided column copies, no view into a batch's shared buffer)
+    h = np.ascontiguousarray(hist[:rows].T)
     xi_node, xi_cell, _ = grid(params)
-    t = h[:, H_TIME]
-    zf = h[:, H_FRONT_Z]
+    t = h[H_TIME]
+    zf = h[H_FRONT_Z]
     snap_t = np.asarray(params.snapshot_times_s)
-    amp = -h[:, H_PMIN]
+    amp = -h[H_PMIN]
     late = t >= params.transient_s
     ampl = amplification(t, -zf, amp, params.transient_s, params.amplification_definition,
                          params.slope_window_m)
+    vmax, defmax = h[H_VMAX], h[H_DEFMAX]
     return BubbleResult(
         params=params, xi_node_m=xi_node, xi_cell_m=xi_cell,
         snapshot_times_s=snap_t, snapshot_front_z_m=np.interp(snap_t, t, zf),
         pressure_pa=snap_p, particle_fraction=snap_c, grain_velocity_m_s=snap_v,
-        time_s=t, front_z_m=zf, front_velocity_m_s=h[:, H_FRONT_V].copy(),
-        pressure_min_pa=h[:, H_PMIN].copy(), velocity_max_m_s=h[:, H_VMAX].copy(),
-        deficit_max=h[:, H_DEFMAX].copy(), deficit_integral_m=h[:, H_DEFICIT].copy(),
-        jump_residual_rel=h[:, H_JUMP].copy(), dt_s=h[:, H_DT].copy(),
+        time_s=t, front_z_m=zf, front_velocity_m_s=h[H_FRONT_V],
+        pressure_min_pa=h[H_PMIN], velocity_max_m_s=vmax,
+        deficit_max=defmax, deficit_integral_m=h[H_DEFICIT],
+        jump_residual_rel=h[H_JUMP], dt_s=h[H_DT],
         amplification_pa_per_m=ampl,
-        velocity_ratio=float(np.max(h[late, H_VMAX]) / h[0, H_VMAX]),
+        velocity_ratio=float(np.max(vmax[late]) / vmax[0]),
         pressure_ratio=float(np.max(amp[late]) / amp[0]),
-        deficit_ratio=float(np.max(h[late, H_DEFMAX]) / h[0, H_DEFMAX]),
-        velocity_ratio_final=float(h[-1, H_VMAX] / h[0, H_VMAX]),
+        deficit_ratio=float(np.max(defmax[late]) / defmax[0]),
+        velocity_ratio_final=float(vmax[-1] / vmax[0]),
         pressure_ratio_final=float(amp[-1] / amp[0]),
-        deficit_ratio_final=float(h[-1, H_DEFMAX] / h[0, H_DEFMAX]),
+        deficit_ratio_final=float(defmax[-1] / defmax[0]),
         distance_m=float(-zf[-1]), wall_time_s=wall)
 
 
@@ -899,7 +913,12 @@ def run_bubble_batch(params_list) -> list:
     n, nf = base.n_cells, base.n_cells_above
     snap_t = np.asarray(base.snapshot_times_s, dtype=float)
     ns = snap_t.size
-    inits = [initial_profiles(prm) for prm in params_list]
+    # the initial state depends on c_max alone of the varying fields: once per value
+    by_c_max = {}
+    for prm in params_list:
+        if prm.c_max not in by_c_max:
+            by_c_max[prm.c_max] = initial_profiles(prm)
+    inits = [by_c_max[prm.c_max] for prm in params_list]
     c0 = np.stack([i[0] for i in inits])
     v0 = np.stack([i[1] for i in inits])
     p0 = np.stack([i[2] for i in inits])
@@ -911,15 +930,22 @@ def run_bubble_batch(params_list) -> list:
     snap_p = np.empty((nr, ns, n + 1))
     rows = np.zeros(nr, dtype=np.int64)
     status = np.zeros(nr, dtype=np.int64)
+    # Load balance: the runs differ in length several times (the step count follows D/dξ²,
+    # i.e. K), so they are handed out one at a time (chunk size 1), longest first by the
+    # step estimate: a thread that finishes early takes the next run instead of idling
+    # behind a static split of the index range (the longest-processing-time rule).
+    order = np.argsort(-rows_alloc, kind="stable").astype(np.int64)
     start = time.perf_counter()
-    _integrate_batch(c0, v0, p0, nf, base.mesh_m, base.duration_s, snap_t,
-                     np.array([prm.J for prm in params_list], dtype=float),
-                     np.array([prm.permeability_m2 for prm in params_list], dtype=float),
-                     np.array([prm.c_max for prm in params_list], dtype=float),
-                     base.gamma, base.p0_pa, base.air_viscosity_pa_s, base.gravity_m_s2,
-                     base.grain_density_kg_m3, base.diffusivity_mode == "local",
-                     base.diffusion_in_flowing_region, base.safety_factor,
-                     SCHEME_CODES[base.advection_scheme], snap_c, snap_v, snap_p, hist, offsets, rows, status)
+    with numba.parallel_chunksize(1):
+        _integrate_batch(c0, v0, p0, nf, base.mesh_m, base.duration_s, snap_t,
+                         np.array([prm.J for prm in params_list], dtype=float),
+                         np.array([prm.permeability_m2 for prm in params_list], dtype=float),
+                         np.array([prm.c_max for prm in params_list], dtype=float),
+                         base.gamma, base.p0_pa, base.air_viscosity_pa_s, base.gravity_m_s2,
+                         base.grain_density_kg_m3, base.diffusivity_mode == "local",
+                         base.diffusion_in_flowing_region, base.safety_factor,
+                         SCHEME_CODES[base.advection_scheme], snap_c, snap_v, snap_p, hist,
+                         offsets, order, rows, status)
     wall = (time.perf_counter() - start) / nr
     results = []
     for r, prm in enumerate(params_list):
