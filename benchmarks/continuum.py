@@ -1,16 +1,23 @@
 """Speed of the paper's bubble model (continuum/bubble.py): prints figures, asserts nothing.
 
 1. One default run (the paper's: J = 450, K = 20e-12 m², 1.4 m at 2 mm, 27 ms) after JIT
-   warm-up: best of several, wall time. Target ≤ 30 ms.
-2. The 11 J × 8 K grid (J 0…500, K 0.5…4 × 20e-12 m²; 88 runs) on all cores with
-   numba prange over runs (what continuum.sweep uses), and — for the record of why —
-   the same grid through a 2-process ``concurrent.futures.ProcessPoolExecutor``.
-   Target ≤ 2 s on 2 cores.
+   warm-up: best and median of 9, wall time. Target ≤ 30 ms (median).
+2. The 11 J × 8 K grid (J 0…500, K 0.5…4 × 20e-12 m²; 88 runs) through
+   ``run_bubble_batch`` (what continuum.sweep uses: numba prange over runs, longest first,
+   one run at a time per thread) on all cores, and the same call with numba limited to one
+   thread: the two alternate, N times each, and the speed-up is best/best and
+   median/median. Targets: ≤ 2 s wall (best of N) on 2 cores and a speed-up ≥ 1.8.
+   For the record of why threads: the same grid through a 2-process
+   ``concurrent.futures.ProcessPoolExecutor`` (start-up included), N times.
 3. The baseline: the same explicit Euler step written as plain vectorised numpy (below,
-   :func:`numpy_step`), run for the whole default run in the same process; its result is
-   checked against the kernel's and the ratio of wall times printed.
+   :func:`numpy_step`), run for the whole default run in the same process, alternating
+   with the kernel's run N times; its result is checked against the kernel's and the
+   ratio printed as best/best and median/median.
 
-Run:  python3 benchmarks/continuum.py
+The JIT compilation (or numba-cache load) is done before any timing: every timed call is a
+warm one, as a sweep's runs after its first are.
+
+Run:  python3 benchmarks/continuum.py [N]     (N repetitions of 2 and 3, default 3)
 """
 from __future__ import annotations
 
@@ -24,6 +31,7 @@ import time
 _HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path[:] = [p for p in sys.path if os.path.abspath(p or os.curdir) != _HERE]
 
+import numba  # noqa: E402
 import numpy as np  # noqa: E402
 
 from continuum.bubble import (front_speed, initial_profiles, run_bubble,  # noqa: E402
@@ -115,14 +123,30 @@ def _serial_chunk(params_list):
     return [run_bubble(prm).summary()["amplification_pa_per_m"] for prm in params_list]
 
 
+def _load() -> str:
+    return "load " + "/".join(f"{x:.2f}" for x in os.getloadavg())
+
+
+def _verdict(ok: bool) -> str:
+    return "met" if ok else "NOT met"
+
+
+def _timed(fn, *args):
+    start = time.perf_counter()
+    out = fn(*args)
+    return time.perf_counter() - start, out
+
+
 def main() -> None:
+    reps = int(sys.argv[1]) if len(sys.argv) > 1 else 3
     prm = BubbleParams()
-    print(f"cores visible: {os.cpu_count()}; load average before: "
-          f"{', '.join(f'{x:.2f}' for x in os.getloadavg())} (shared machine: "
-          f"a load above the core count slows every figure below)")
+    threads = numba.get_num_threads()
+    _warm(prm)
+    print(f"cores visible: {os.cpu_count()}, numba threads: {threads} "
+          f"({numba.threading_layer()} layer); {_load()} before "
+          f"(shared machine: a load above the core count slows every wall time below)")
 
     # 1. one default run after warm-up
-    run_bubble(prm)
     times, cpu = [], []
     for _ in range(9):
         start, start_cpu = time.perf_counter(), time.process_time()
@@ -130,52 +154,77 @@ def main() -> None:
         times.append(time.perf_counter() - start)
         cpu.append(time.process_time() - start_cpu)
     n_steps = res.time_s.size - 1
-    best = min(times)
-    print(f"default run (J=450, 700 cells, {n_steps} steps): wall best {best * 1e3:.1f} ms, "
-          f"median {np.median(times) * 1e3:.1f} ms; CPU best {min(cpu) * 1e3:.1f} ms  "
-          f"(target <= 30 ms); {best / n_steps * 1e6:.2f} µs/step")
+    best, median = min(times), float(np.median(times))
+    print(f"default run (J=450, 700 cells, {n_steps} steps), 9 runs: wall best "
+          f"{best * 1e3:.1f} ms, median {median * 1e3:.1f} ms; CPU best {min(cpu) * 1e3:.1f} ms; "
+          f"{best / n_steps * 1e6:.2f} µs/step  [target median <= 30 ms: "
+          f"{_verdict(median <= 0.030)}; {_load()}]")
 
-    # 2. the 88-run grid
+    # 2. the 88-run grid, all threads against one thread, alternating
     grid = [prm.replace(J=float(j), permeability_m2=float(k))
             for j in np.linspace(0.0, 500.0, 11) for k in np.linspace(0.5, 4.0, 8) * 20e-12]
-    run_bubble_batch(grid[:2])                          # warm the parallel kernel
-    sweep_times, sweep_cpu = [], []
-    for _ in range(3):
-        start, start_cpu = time.perf_counter(), time.process_time()
-        results = run_bubble_batch(grid)
-        sweep_times.append(time.perf_counter() - start)
-        sweep_cpu.append(time.process_time() - start_cpu)
+    par, ser, par_cpu = [], [], []
+    for _ in range(reps):
+        numba.set_num_threads(threads)
+        start_cpu = time.process_time()
+        wall, results = _timed(run_bubble_batch, grid)
+        par.append(wall)
+        par_cpu.append(time.process_time() - start_cpu)
+        numba.set_num_threads(1)
+        wall, serial = _timed(run_bubble_batch, grid)
+        ser.append(wall)
+    numba.set_num_threads(threads)
     steps = sum(r.time_s.size - 1 for r in results)
-    print(f"11 J x 8 K sweep (88 runs, {steps} steps in all), numba prange: wall best "
-          f"{min(sweep_times):.2f} s, median {np.median(sweep_times):.2f} s  (target <= 2 s); "
-          f"CPU (both threads) {min(sweep_cpu):.2f} s")
-    start = time.perf_counter()
-    serial = [run_bubble(p) for p in grid]
-    serial_s = time.perf_counter() - start
-    print(f"  same 88 runs one after another on one core: {serial_s:.2f} s "
-          f"-> parallel speed-up {serial_s / min(sweep_times):.2f}x")
-    start = time.perf_counter()
-    with concurrent.futures.ProcessPoolExecutor(max_workers=2) as pool:
-        chunks = [grid[0::2], grid[1::2]]
-        list(pool.map(_serial_chunk, chunks))
-    pool_s = time.perf_counter() - start
-    print(f"  same 88 runs through a 2-process ProcessPoolExecutor (incl. start-up): "
-          f"{pool_s:.2f} s")
-    same = all(np.array_equal(a.front_z_m, b.front_z_m) for a, b in zip(results, serial))
-    print(f"  batch results identical to single runs: {same}")
+    print(f"11 J x 8 K sweep (88 runs, {steps} steps in all), run_bubble_batch, {reps} runs "
+          f"each, alternating:")
+    print(f"  {threads} threads: wall best {min(par):.2f} s, median {np.median(par):.2f} s; "
+          f"CPU (all threads) best {min(par_cpu):.2f} s  [target best <= 2 s: "
+          f"{_verdict(min(par) <= 2.0)}; median: {_verdict(np.median(par) <= 2.0)}]")
+    print(f"  1 thread:  wall best {min(ser):.2f} s, median {np.median(ser):.2f} s")
+    up_best, up_med = min(ser) / min(par), float(np.median(ser) / np.median(par))
+    print(f"  parallel speed-up: best/best {up_best:.2f}x, median/median {up_med:.2f}x  "
+          f"[target >= 1.8x: {_verdict(up_best >= 1.8)} (best), {_verdict(up_med >= 1.8)} "
+          f"(median); {_load()}]")
+    same = all(np.array_equal(a.front_z_m, b.front_z_m) and
+               np.array_equal(a.pressure_pa, b.pressure_pa) for a, b in zip(results, serial))
+    print(f"  results of {threads} threads identical to 1 thread's: {same}")
+    pool = []
+    # longest first (the step count follows K), dealt out one run at a time as the threads do
+    order = sorted(range(len(grid)), key=lambda i: -grid[i].permeability_m2)
+    for _ in range(reps):
+        start = time.perf_counter()
+        with concurrent.futures.ProcessPoolExecutor(max_workers=threads) as ex:
+            amps = list(ex.map(_serial_chunk, [[grid[i]] for i in order]))
+        pool.append(time.perf_counter() - start)
+    pool_same = all(amps[q][0] == results[i].amplification_pa_per_m
+                    for q, i in enumerate(order))
+    print(f"  same 88 runs through a {threads}-process ProcessPoolExecutor (start-up "
+          f"included): best {min(pool):.2f} s, median {np.median(pool):.2f} s "
+          f"(threads/processes, best: {min(par) / min(pool):.2f}); same ΔA_p/Δz: {pool_same}")
 
-    # 3. numpy baseline, same process
-    start = time.perf_counter()
-    z_np, p_np, steps_np = numpy_run(prm)
-    numpy_s = time.perf_counter() - start
+    # 3. numpy baseline, same process, alternating with the kernel
+    kern, nump = [], []
+    for _ in range(reps):
+        wall, res = _timed(run_bubble, prm)
+        kern.append(wall)
+        wall, (z_np, p_np, steps_np) = _timed(numpy_run, prm)
+        nump.append(wall)
     dz = abs(z_np - res.front_z_m[-1]) / abs(res.front_z_m[-1])
     dp = np.max(np.abs(p_np - res.pressure_pa[-1])) / abs(res.pressure_min_pa[-1])
-    print(f"vectorised-numpy baseline of the same step: {numpy_s * 1e3:.0f} ms for "
-          f"{steps_np} steps ({numpy_s / steps_np * 1e6:.1f} µs/step); numba kernel is "
-          f"{numpy_s / best:.1f}x faster; agreement: front z {dz:.1e}, p {dp:.1e} (relative)")
+    print(f"vectorised-numpy baseline of the same step, {reps} runs each, alternating: numpy "
+          f"best {min(nump) * 1e3:.0f} ms, median {np.median(nump) * 1e3:.0f} ms "
+          f"({min(nump) / steps_np * 1e6:.1f} µs/step); kernel best {min(kern) * 1e3:.1f} ms, "
+          f"median {np.median(kern) * 1e3:.1f} ms")
+    print(f"  numba kernel / numpy: {min(nump) / min(kern):.1f}x faster (best/best), "
+          f"{np.median(nump) / np.median(kern):.1f}x (median/median)  [{_load()}]; "
+          f"agreement: front z {dz:.1e}, p {dp:.1e} (relative)")
+    print(f"{_load()} after")
 
 
-    print(f"load average after: {', '.join(f'{x:.2f}' for x in os.getloadavg())}")
+def _warm(prm) -> None:
+    """Compile (or load from the numba cache) both kernels before any timing."""
+    run_bubble(prm)
+    run_bubble_batch([prm, prm.replace(J=0.0)])
 
 
 if __name__ == "__main__":
