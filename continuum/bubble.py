@@ -890,6 +890,10 @@ _BATCH_VARYING = ("J", "permeability_m2", "c_max")
 def run_bubble_batch(params_list) -> list:
     """Run many bubbles in parallel on all cores (numba prange over runs).
 
+    The runs are handed to the threads one at a time, longest first by their step
+    estimate, so the threads finish together although the runs differ in length several
+    times; each run's result does not depend on the thread or the order.
+
     The parameter sets may differ only in ``J``, ``permeability_m2`` and ``c_max`` (what
     the sweeps vary; the grid and time axis are shared); anything else raises
     ParameterError. Runs needing more history rows than allocated are re-run alone.

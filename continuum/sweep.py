@@ -2,11 +2,11 @@
 
 A sweep is a set of :class:`continuum.params.BubbleParams` that differ only in ``J``,
 ``permeability_m2`` and ``c_max``; all runs go to :func:`continuum.bubble.run_bubble_batch`,
-which runs them in parallel on all cores (numba ``prange`` over runs, one thread per core):
-each run is only 15–70 ms, and threads need no process start-up, numba-cache loading per
-worker or pickling of results. benchmarks/continuum.py times it against a 2-process
-``ProcessPoolExecutor`` on the same 88 runs (on the loaded shared machine of the first
-measurements the two came out within 20 % of each other, in either order).
+which runs them in parallel on all cores (numba ``prange`` over runs, one thread per core,
+the runs handed out one at a time, longest first): each run is short, and threads need no
+process start-up, numba-cache loading per worker or pickling of results.
+benchmarks/continuum.py times it against one thread and against a 2-process
+``ProcessPoolExecutor`` on the same 88 runs; the README has the figures.
 
 The outputs per run are the scalar summary of :meth:`BubbleResult.summary`; per line of the
 sweep (one swept axis, the others fixed) the zero crossings of ΔA_p/Δz are found by linear

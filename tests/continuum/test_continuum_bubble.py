@@ -275,6 +275,20 @@ def test_batch_reproduces_single_runs():
         assert np.array_equal(single.pressure_pa, res.pressure_pa)
 
 
+def test_batch_returns_input_order_whatever_the_run_lengths():
+    # K sets the step count, so the batch runs these longest first (K = 40e-12 first);
+    # two share a c_max and so their initial profiles
+    prms = [BubbleParams(permeability_m2=k, c_max=c, **SHORT)
+            for k, c in ((10e-12, 0.63), (40e-12, 0.61), (20e-12, 0.63))]
+    batch = run_bubble_batch(prms)
+    for prm, res in zip(prms, batch):
+        assert res.params == prm
+        single = run_bubble(prm)
+        assert np.array_equal(single.front_z_m, res.front_z_m)
+        assert np.array_equal(single.pressure_pa, res.pressure_pa)
+        assert res.amplification_pa_per_m == single.amplification_pa_per_m
+
+
 def test_batch_refuses_mixed_grids():
     with pytest.raises(ParameterError, match="mesh_m"):
         run_bubble_batch([BubbleParams(), BubbleParams(mesh_m=1e-3)])
