@@ -105,9 +105,12 @@ import math
 import time
 from dataclasses import dataclass
 
+import llvmlite.ir as llvm_ir
 import numba
 import numpy as np
-from numba import njit, prange
+from numba import njit, prange, types
+from numba.core import cgutils
+from numba.extending import intrinsic
 
 from continuum import relations
 from continuum.params import BubbleParams
@@ -117,11 +120,32 @@ __all__ = ["BubbleResult", "run_bubble", "run_bubble_batch", "initial_profiles",
            "front_speed", "euler_step", "integrate_bubble", "amplification",
            "SimulationError", "RESULT_KEYS"]
 
-# LLVM fast-math and numpy's error model (no zero-division checks) let the loops vectorise:
-# together ≈ 4x faster (61 → 16 ms for the default run). Fast-math lets LLVM assume no NaN/Inf, so the blow-up check runs on
-# running sums of v and p in a helper compiled WITHOUT fast-math (NaN and Inf propagate
-# through sums in the hardware).
+# LLVM fast-math and numpy's error model (no zero-division checks) let the loops vectorise
+# (the README has the figures). Fast-math lets LLVM assume no NaN/Inf, so the blow-up
+# check runs on running sums of v and p in a helper compiled WITHOUT fast-math (NaN and
+# Inf propagate through sums in the hardware).
 _FASTMATH = True
+
+
+def _llvm_binary(name):
+    """A numba intrinsic for the LLVM float64 intrinsic ``name`` of two arguments."""
+    @intrinsic
+    def _op(typingctx, a, b):
+        def codegen(context, builder, signature, args):
+            d = llvm_ir.DoubleType()
+            fn = cgutils.get_or_insert_function(builder.module,
+                                                llvm_ir.FunctionType(d, [d, d]), name)
+            return builder.call(fn, args, fastmath=("fast",))
+        return types.float64(types.float64, types.float64), codegen
+    return _op
+
+
+# min/max of two floats as LLVM's minnum/maxnum. Python's min/max compile to a compare and
+# a select that LLVM does not recognise as a min/max reduction, so a loop reducing with
+# them stays scalar; with these it vectorises. The values are the same (they differ only
+# for NaN operands, and NaNs are caught by the checksum, see _finite).
+_fmin = _llvm_binary("llvm.minnum.f64")
+_fmax = _llvm_binary("llvm.maxnum.f64")
 
 
 @njit(cache=True)
@@ -247,8 +271,9 @@ def euler_step(c, v, p, v_bf, nf, dxi, dt, J, k_over_eta, c_max, gamma, p_amb, g
     Notes
     -----
     Each update and each reduction is its own branch-free loop so that LLVM vectorises it
-    (one fused loop with branches ran 3× slower, folding the reductions into the update
-    loops 4× slower).
+    (one fused loop with branches, or the reductions folded into the update loops, ran
+    several times slower); the min/max reductions go through :data:`_fmin`/:data:`_fmax`
+    and every neighbour index is provably non-negative, for the same reason.
     """
     n = c.shape[0]
     inv_dx = 1.0 / dxi
@@ -322,11 +347,15 @@ def euler_step(c, v, p, v_bf, nf, dxi, dt, J, k_over_eta, c_max, gamma, p_amb, g
     a_back = w_static * (0.5 + 0.5 * up)          # weights of p_j − p_{j−1}, p_{j+1} − p_j
     a_fwd = w_static * 0.5 * (1.0 - up)
     loc = 1.0 if local_diffusivity else 0.0
-    for j in range(nf + 1, n):
-        advection = a_back * (p[j] - p[j - 1]) + a_fwd * (p[j + 1] - p[j])
-        diff = loc * d_factor * p[j] + (1.0 - loc) * diff_const
-        p_new[j] = p[j] + dt * (-advection * inv_dx
-                                + diff * (p[j + 1] - 2.0 * p[j] + p[j - 1]) * inv_dx2)
+    # indexed from the front node through views, k ≥ 1: with p[j − 1] for j = nf + 1 + …
+    # numba cannot rule out a negative index, and its wrap-around check kept the loop scalar
+    q = p[nf:]
+    q_new = p_new[nf:]
+    for k in range(1, n - nf):
+        advection = a_back * (q[k] - q[k - 1]) + a_fwd * (q[k + 1] - q[k])
+        diff = loc * d_factor * q[k] + (1.0 - loc) * diff_const
+        q_new[k] = q[k] + dt * (-advection * inv_dx
+                                + diff * (q[k + 1] - 2.0 * q[k] + q[k - 1]) * inv_dx2)
     # ---- front node: air jump condition with the new neighbours and the new v⁺
     v_plus_new = front_state(c_new, v_new, nf, scheme)[1]
     p_new[nf] = _front_pressure(p_new, nf, dxi, v_plus_new, k_over_eta)
@@ -339,16 +368,16 @@ def euler_step(c, v, p, v_bf, nf, dxi, dt, J, k_over_eta, c_max, gamma, p_amb, g
     for i in range(nf):
         s = c_max - c_new[i]
         deficit += s
-        defmax = max(defmax, s)
-        vmax = max(vmax, v_new[i])
-        vmin = min(vmin, v_new[i])
+        defmax = _fmax(defmax, s)
+        vmax = _fmax(vmax, v_new[i])
+        vmin = _fmin(vmin, v_new[i])
         vsum += v_new[i]
     pmin = p_new[0]
     pmax = p_new[0]
     psum = 0.0
     for j in range(n + 1):
-        pmin = min(pmin, p_new[j])
-        pmax = max(pmax, p_new[j])
+        pmin = _fmin(pmin, p_new[j])
+        pmax = _fmax(pmax, p_new[j])
         psum += p_new[j]
     # upper bound of the p–v wave speed a² = γ p J (c_max − c)/((1 − c) ρ c) over the cells
     # (every factor bounded by its extreme), cheaper than the exact maximum
