@@ -403,7 +403,9 @@ def integrate_bubble(c_init, v_init, p_init, nf, dxi, t_end, snap_times, J, k_pe
     local_diffusivity, diffusion_in_flowing : bool, see BubbleParams. safety : dt factor.
     scheme : a value of SCHEME_CODES (see :func:`euler_step`).
     snap_c, snap_v : (ns, n) and snap_p : (ns, n+1) outputs.
-    hist : (m, N_HIST) output, one row per stored state (row 0 = t = 0), columns
+    hist : (m, N_HIST) output (any strides: the drivers pass the transpose of an
+        (N_HIST, m) array, so that each quantity's series is contiguous), one row per
+        stored state (row 0 = t = 0), columns
         H_TIME … H_DT (time s, front z m, front velocity m/s, min δp Pa, max v m/s,
         max deficit, deficit integral m, jump residual / v⁺, dt s).
 
@@ -532,13 +534,14 @@ def integrate_bubble(c_init, v_init, p_init, nf, dxi, t_end, snap_times, J, k_pe
 @njit(cache=True, parallel=True, fastmath=_FASTMATH, error_model="numpy")
 def _integrate_batch(c_init, v_init, p_init, nf, dxi, t_end, snap_times, J, k_perm, c_max,
                      gamma, p_amb, eta, g, rho, local_diffusivity, diffusion_in_flowing,
-                     safety, scheme, snap_c, snap_v, snap_p, hist, offsets, order, rows,
+                     safety, scheme, snap_c, snap_v, snap_p, series, offsets, order, rows,
                      status):
     """Run ``integrate_bubble`` for each row r of the per-run arrays in parallel (prange).
 
     c_init, v_init : (nr, n); p_init : (nr, n+1); J, k_perm, c_max : (nr,);
-    snap_* : (nr, ns, ·); hist : (Σm_r, N_HIST), run r owning rows
-    offsets[r]:offsets[r+1] (each run gets its own length); order : (nr,) the runs in the
+    snap_* : (nr, ns, ·); series : (N_HIST, Σm_r) the history by quantity, run r owning
+    columns offsets[r]:offsets[r+1] (each run gets its own length; integrate_bubble writes
+    them through the transposed view); order : (nr,) the runs in the
     order they are handed out (longest first, see :func:`run_bubble_batch`); rows, status :
     (nr,) outputs.
     """
@@ -548,7 +551,7 @@ def _integrate_batch(c_init, v_init, p_init, nf, dxi, t_end, snap_times, J, k_pe
                                     snap_times, J[r], k_perm[r], c_max[r], gamma, p_amb,
                                     eta, g, rho, local_diffusivity, diffusion_in_flowing,
                                     safety, scheme, snap_c[r], snap_v[r], snap_p[r],
-                                    hist[offsets[r]:offsets[r + 1]])
+                                    series[:, offsets[r]:offsets[r + 1]].T)
         rows[r] = nrow
         status[r] = st
 
@@ -837,11 +840,9 @@ def _estimate_rows(params: BubbleParams) -> int:
     return min(rows, params.max_steps + 1)
 
 
-def _finish(params, hist, rows, snap_c, snap_v, snap_p, wall):
-    """Build a BubbleResult from one run's raw kernel outputs."""
-    # one pass to a (N_HIST, rows) copy: each series is then a contiguous row of an array
-    # the result owns (no strided column copies, no view into a batch's shared buffer)
-    h = np.ascontiguousarray(hist[:rows].T)
+def _finish(params, h, snap_c, snap_v, snap_p, wall):
+    """Build a BubbleResult from one run's raw kernel outputs (``h``: (N_HIST, rows), the
+    history by quantity; its rows become the result's series without a copy)."""
     xi_node, xi_cell, _ = grid(params)
     t = h[H_TIME]
     zf = h[H_FRONT_Z]
@@ -891,7 +892,7 @@ def run_bubble(params: BubbleParams | None = None) -> BubbleResult:
     ns = snap_t.size
     rows_alloc = _estimate_rows(params)
     while True:
-        hist = np.empty((rows_alloc, N_HIST))
+        series = np.empty((N_HIST, rows_alloc))     # history by quantity (see _finish)
         snap_c = np.empty((ns, n))
         snap_v = np.empty((ns, n))
         snap_p = np.empty((ns, n + 1))
@@ -902,7 +903,7 @@ def run_bubble(params: BubbleParams | None = None) -> BubbleResult:
             params.air_viscosity_pa_s, params.gravity_m_s2, params.grain_density_kg_m3,
             params.diffusivity_mode == "local", params.diffusion_in_flowing_region,
             params.safety_factor, SCHEME_CODES[params.advection_scheme],
-            snap_c, snap_v, snap_p, hist)
+            snap_c, snap_v, snap_p, series.T)
         wall = time.perf_counter() - start
         if status == _TOO_MANY_STEPS and rows_alloc < params.max_steps + 1:
             rows_alloc = min(4 * rows_alloc, params.max_steps + 1)
@@ -910,7 +911,7 @@ def run_bubble(params: BubbleParams | None = None) -> BubbleResult:
         break
     if status != _OK:
         _raise_status(params, status)
-    return _finish(params, hist, rows, snap_c, snap_v, snap_p, wall)
+    return _finish(params, series[:, :rows], snap_c, snap_v, snap_p, wall)
 
 
 _BATCH_VARYING = ("J", "permeability_m2", "c_max")
@@ -926,7 +927,8 @@ def run_bubble_batch(params_list) -> list:
     The parameter sets may differ only in ``J``, ``permeability_m2`` and ``c_max`` (what
     the sweeps vary; the grid and time axis are shared); anything else raises
     ParameterError. Runs needing more history rows than allocated are re-run alone.
-    Returns a list of :class:`BubbleResult` in input order.
+    Returns a list of :class:`BubbleResult` in input order; their per-step series are views
+    into one buffer of the batch (kept while any of the results is).
     """
     params_list = list(params_list)
     if not params_list:
@@ -957,7 +959,8 @@ def run_bubble_batch(params_list) -> list:
     p0 = np.stack([i[2] for i in inits])
     rows_alloc = np.array([_estimate_rows(prm) for prm in params_list], dtype=np.int64)
     offsets = np.concatenate(([0], np.cumsum(rows_alloc))).astype(np.int64)
-    hist = np.empty((int(offsets[-1]), N_HIST))
+    # by quantity, so that each result's series are contiguous rows of this one buffer
+    series = np.empty((N_HIST, int(offsets[-1])))
     snap_c = np.empty((nr, ns, n))
     snap_v = np.empty((nr, ns, n))
     snap_p = np.empty((nr, ns, n + 1))
@@ -977,8 +980,8 @@ def run_bubble_batch(params_list) -> list:
                          base.gamma, base.p0_pa, base.air_viscosity_pa_s, base.gravity_m_s2,
                          base.grain_density_kg_m3, base.diffusivity_mode == "local",
                          base.diffusion_in_flowing_region, base.safety_factor,
-                         SCHEME_CODES[base.advection_scheme], snap_c, snap_v, snap_p, hist,
-                         offsets, order, rows, status)
+                         SCHEME_CODES[base.advection_scheme], snap_c, snap_v, snap_p,
+                         series, offsets, order, rows, status)
     wall = (time.perf_counter() - start) / nr
     results = []
     for r, prm in enumerate(params_list):
@@ -987,7 +990,7 @@ def run_bubble_batch(params_list) -> list:
             continue
         if status[r] != _OK:
             _raise_status(prm, status[r])
-        results.append(_finish(prm, hist[offsets[r]:offsets[r + 1]], int(rows[r]),
+        results.append(_finish(prm, series[:, offsets[r]:offsets[r] + rows[r]],
                                snap_c[r], snap_v[r], snap_p[r],
                                wall))
     return results
