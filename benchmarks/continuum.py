@@ -7,6 +7,8 @@
    one run at a time per thread) on all cores, and the same call with numba limited to one
    thread: the two alternate, N times each, and the speed-up is best/best and
    median/median. Targets: ≤ 2 s wall (best of N) on 2 cores and a speed-up ≥ 1.8.
+   Beside them, the cores each side kept busy (CPU time / wall time): on a shared machine
+   the threads get less than the cores, and the speed-up can be no better than that.
    For the record of why threads: the same grid through a 2-process
    ``concurrent.futures.ProcessPoolExecutor`` (start-up included), N times.
 3. The baseline: the same explicit Euler step written as plain vectorised numpy (below,
@@ -17,7 +19,7 @@
 The JIT compilation (or numba-cache load) is done before any timing: every timed call is a
 warm one, as a sweep's runs after its first are.
 
-Run:  python3 benchmarks/continuum.py [N]     (N repetitions of 2 and 3, default 3)
+Run:  python3 benchmarks/continuum.py [N]     (N repetitions of 2 and 3, default 5)
 """
 from __future__ import annotations
 
@@ -138,7 +140,7 @@ def _timed(fn, *args):
 
 
 def main() -> None:
-    reps = int(sys.argv[1]) if len(sys.argv) > 1 else 3
+    reps = int(sys.argv[1]) if len(sys.argv) > 1 else 5
     prm = BubbleParams()
     threads = numba.get_num_threads()
     _warm(prm)
@@ -163,7 +165,7 @@ def main() -> None:
     # 2. the 88-run grid, all threads against one thread, alternating
     grid = [prm.replace(J=float(j), permeability_m2=float(k))
             for j in np.linspace(0.0, 500.0, 11) for k in np.linspace(0.5, 4.0, 8) * 20e-12]
-    par, ser, par_cpu = [], [], []
+    par, ser, par_cpu, ser_cpu = [], [], [], []
     for _ in range(reps):
         numba.set_num_threads(threads)
         start_cpu = time.process_time()
@@ -171,20 +173,30 @@ def main() -> None:
         par.append(wall)
         par_cpu.append(time.process_time() - start_cpu)
         numba.set_num_threads(1)
+        start_cpu = time.process_time()
         wall, serial = _timed(run_bubble_batch, grid)
         ser.append(wall)
+        ser_cpu.append(time.process_time() - start_cpu)
     numba.set_num_threads(threads)
     steps = sum(r.time_s.size - 1 for r in results)
+    k_par, k_ser = int(np.argmin(par)), int(np.argmin(ser))
     print(f"11 J x 8 K sweep (88 runs, {steps} steps in all), run_bubble_batch, {reps} runs "
           f"each, alternating:")
     print(f"  {threads} threads: wall best {min(par):.2f} s, median {np.median(par):.2f} s; "
-          f"CPU (all threads) best {min(par_cpu):.2f} s  [target best <= 2 s: "
+          f"CPU (all threads) {par_cpu[k_par]:.2f} s in the best, i.e. "
+          f"{par_cpu[k_par] / par[k_par]:.2f} cores busy  [target best <= 2 s: "
           f"{_verdict(min(par) <= 2.0)}; median: {_verdict(np.median(par) <= 2.0)}]")
-    print(f"  1 thread:  wall best {min(ser):.2f} s, median {np.median(ser):.2f} s")
+    print(f"  1 thread:  wall best {min(ser):.2f} s, median {np.median(ser):.2f} s; CPU "
+          f"{ser_cpu[k_ser]:.2f} s in the best, {ser_cpu[k_ser] / ser[k_ser]:.2f} cores busy "
+          f"(below {threads} resp. 1: other work had the cores)")
     up_best, up_med = min(ser) / min(par), float(np.median(ser) / np.median(par))
     print(f"  parallel speed-up: best/best {up_best:.2f}x, median/median {up_med:.2f}x  "
           f"[target >= 1.8x: {_verdict(up_best >= 1.8)} (best), {_verdict(up_med >= 1.8)} "
           f"(median); {_load()}]")
+    busy = (par_cpu[k_par] / par[k_par]) / (ser_cpu[k_ser] / ser[k_ser])
+    print(f"  (for reading it: the best {threads}-thread run had {busy:.2f}x the cores busy "
+          f"of the best 1-thread run, so the speed-up per core it got is "
+          f"{up_best / busy:.2f}; no target)")
     same = all(np.array_equal(a.front_z_m, b.front_z_m) and
                np.array_equal(a.pressure_pa, b.pressure_pa) for a, b in zip(results, serial))
     print(f"  results of {threads} threads identical to 1 thread's: {same}")
