@@ -105,8 +105,12 @@ import math
 import time
 from dataclasses import dataclass
 
+import llvmlite.ir as llvm_ir
+import numba
 import numpy as np
-from numba import njit, prange
+from numba import njit, prange, types
+from numba.core import cgutils
+from numba.extending import intrinsic
 
 from continuum import relations
 from continuum.params import BubbleParams
@@ -116,11 +120,32 @@ __all__ = ["BubbleResult", "run_bubble", "run_bubble_batch", "initial_profiles",
            "front_speed", "euler_step", "integrate_bubble", "amplification",
            "SimulationError", "RESULT_KEYS"]
 
-# LLVM fast-math and numpy's error model (no zero-division checks) let the loops vectorise:
-# together ≈ 4x faster (61 → 16 ms for the default run). Fast-math lets LLVM assume no NaN/Inf, so the blow-up check runs on
-# running sums of v and p in a helper compiled WITHOUT fast-math (NaN and Inf propagate
-# through sums in the hardware).
+# LLVM fast-math and numpy's error model (no zero-division checks) let the loops vectorise
+# (the README has the figures). Fast-math lets LLVM assume no NaN/Inf, so the blow-up
+# check runs on running sums of v and p in a helper compiled WITHOUT fast-math (NaN and
+# Inf propagate through sums in the hardware).
 _FASTMATH = True
+
+
+def _llvm_binary(name):
+    """A numba intrinsic for the LLVM float64 intrinsic ``name`` of two arguments."""
+    @intrinsic
+    def _op(typingctx, a, b):
+        def codegen(context, builder, signature, args):
+            d = llvm_ir.DoubleType()
+            fn = cgutils.get_or_insert_function(builder.module,
+                                                llvm_ir.FunctionType(d, [d, d]), name)
+            return builder.call(fn, args, fastmath=("fast",))
+        return types.float64(types.float64, types.float64), codegen
+    return _op
+
+
+# min/max of two floats as LLVM's minnum/maxnum. Python's min/max compile to a compare and
+# a select that LLVM does not recognise as a min/max reduction, so a loop reducing with
+# them stays scalar; with these it vectorises. The values are the same (they differ only
+# for NaN operands, and NaNs are caught by the checksum, see _finite).
+_fmin = _llvm_binary("llvm.minnum.f64")
+_fmax = _llvm_binary("llvm.maxnum.f64")
 
 
 @njit(cache=True)
@@ -246,8 +271,9 @@ def euler_step(c, v, p, v_bf, nf, dxi, dt, J, k_over_eta, c_max, gamma, p_amb, g
     Notes
     -----
     Each update and each reduction is its own branch-free loop so that LLVM vectorises it
-    (one fused loop with branches ran 3× slower, folding the reductions into the update
-    loops 4× slower).
+    (one fused loop with branches, or the reductions folded into the update loops, ran
+    several times slower); the min/max reductions go through :data:`_fmin`/:data:`_fmax`
+    and every neighbour index is provably non-negative, for the same reason.
     """
     n = c.shape[0]
     inv_dx = 1.0 / dxi
@@ -321,11 +347,15 @@ def euler_step(c, v, p, v_bf, nf, dxi, dt, J, k_over_eta, c_max, gamma, p_amb, g
     a_back = w_static * (0.5 + 0.5 * up)          # weights of p_j − p_{j−1}, p_{j+1} − p_j
     a_fwd = w_static * 0.5 * (1.0 - up)
     loc = 1.0 if local_diffusivity else 0.0
-    for j in range(nf + 1, n):
-        advection = a_back * (p[j] - p[j - 1]) + a_fwd * (p[j + 1] - p[j])
-        diff = loc * d_factor * p[j] + (1.0 - loc) * diff_const
-        p_new[j] = p[j] + dt * (-advection * inv_dx
-                                + diff * (p[j + 1] - 2.0 * p[j] + p[j - 1]) * inv_dx2)
+    # indexed from the front node through views, k ≥ 1: with p[j − 1] for j = nf + 1 + …
+    # numba cannot rule out a negative index, and its wrap-around check kept the loop scalar
+    q = p[nf:]
+    q_new = p_new[nf:]
+    for k in range(1, n - nf):
+        advection = a_back * (q[k] - q[k - 1]) + a_fwd * (q[k + 1] - q[k])
+        diff = loc * d_factor * q[k] + (1.0 - loc) * diff_const
+        q_new[k] = q[k] + dt * (-advection * inv_dx
+                                + diff * (q[k + 1] - 2.0 * q[k] + q[k - 1]) * inv_dx2)
     # ---- front node: air jump condition with the new neighbours and the new v⁺
     v_plus_new = front_state(c_new, v_new, nf, scheme)[1]
     p_new[nf] = _front_pressure(p_new, nf, dxi, v_plus_new, k_over_eta)
@@ -338,16 +368,16 @@ def euler_step(c, v, p, v_bf, nf, dxi, dt, J, k_over_eta, c_max, gamma, p_amb, g
     for i in range(nf):
         s = c_max - c_new[i]
         deficit += s
-        defmax = max(defmax, s)
-        vmax = max(vmax, v_new[i])
-        vmin = min(vmin, v_new[i])
+        defmax = _fmax(defmax, s)
+        vmax = _fmax(vmax, v_new[i])
+        vmin = _fmin(vmin, v_new[i])
         vsum += v_new[i]
     pmin = p_new[0]
     pmax = p_new[0]
     psum = 0.0
     for j in range(n + 1):
-        pmin = min(pmin, p_new[j])
-        pmax = max(pmax, p_new[j])
+        pmin = _fmin(pmin, p_new[j])
+        pmax = _fmax(pmax, p_new[j])
         psum += p_new[j]
     # upper bound of the p–v wave speed a² = γ p J (c_max − c)/((1 − c) ρ c) over the cells
     # (every factor bounded by its extreme), cheaper than the exact maximum
@@ -373,7 +403,9 @@ def integrate_bubble(c_init, v_init, p_init, nf, dxi, t_end, snap_times, J, k_pe
     local_diffusivity, diffusion_in_flowing : bool, see BubbleParams. safety : dt factor.
     scheme : a value of SCHEME_CODES (see :func:`euler_step`).
     snap_c, snap_v : (ns, n) and snap_p : (ns, n+1) outputs.
-    hist : (m, N_HIST) output, one row per stored state (row 0 = t = 0), columns
+    hist : (m, N_HIST) output (any strides: the drivers pass the transpose of an
+        (N_HIST, m) array, so that each quantity's series is contiguous), one row per
+        stored state (row 0 = t = 0), columns
         H_TIME … H_DT (time s, front z m, front velocity m/s, min δp Pa, max v m/s,
         max deficit, deficit integral m, jump residual / v⁺, dt s).
 
@@ -502,19 +534,24 @@ def integrate_bubble(c_init, v_init, p_init, nf, dxi, t_end, snap_times, J, k_pe
 @njit(cache=True, parallel=True, fastmath=_FASTMATH, error_model="numpy")
 def _integrate_batch(c_init, v_init, p_init, nf, dxi, t_end, snap_times, J, k_perm, c_max,
                      gamma, p_amb, eta, g, rho, local_diffusivity, diffusion_in_flowing,
-                     safety, scheme, snap_c, snap_v, snap_p, hist, offsets, rows, status):
+                     safety, scheme, snap_c, snap_v, snap_p, series, offsets, order, rows,
+                     status):
     """Run ``integrate_bubble`` for each row r of the per-run arrays in parallel (prange).
 
     c_init, v_init : (nr, n); p_init : (nr, n+1); J, k_perm, c_max : (nr,);
-    snap_* : (nr, ns, ·); hist : (Σm_r, N_HIST), run r owning rows
-    offsets[r]:offsets[r+1] (each run gets its own length); rows, status : (nr,) outputs.
+    snap_* : (nr, ns, ·); series : (N_HIST, Σm_r) the history by quantity, run r owning
+    columns offsets[r]:offsets[r+1] (each run gets its own length; integrate_bubble writes
+    them through the transposed view); order : (nr,) the runs in the
+    order they are handed out (longest first, see :func:`run_bubble_batch`); rows, status :
+    (nr,) outputs.
     """
-    for r in prange(c_init.shape[0]):
+    for q in prange(order.shape[0]):
+        r = order[q]
         nrow, st = integrate_bubble(c_init[r], v_init[r], p_init[r], nf, dxi, t_end,
                                     snap_times, J[r], k_perm[r], c_max[r], gamma, p_amb,
                                     eta, g, rho, local_diffusivity, diffusion_in_flowing,
                                     safety, scheme, snap_c[r], snap_v[r], snap_p[r],
-                                    hist[offsets[r]:offsets[r + 1]])
+                                    series[:, offsets[r]:offsets[r + 1]].T)
         rows[r] = nrow
         status[r] = st
 
@@ -598,6 +635,9 @@ def initial_profiles(params: BubbleParams):
 
 def _sorted_unique(x, y):
     """Sort (x, y) by x and drop repeated x (keeps interpolation well defined)."""
+    step = np.diff(x)
+    if np.all(step > 0):            # the usual case (the front only rises): nothing to do
+        return x, y
     order = np.argsort(x, kind="stable")
     x, y = x[order], y[order]
     keep = np.concatenate(([True], np.diff(x) > 0))
@@ -623,7 +663,10 @@ def amplification(time_s, distance_m, amplitude_pa, transient_s, definition, win
     if s.size < 3 or s[-1] - s[0] < window_m:
         return float("nan")
     if definition == "fit":
-        return float(np.polyfit(s - s[0], a, 1)[0])
+        # least-squares slope in closed form, about the means: np.polyfit's answer to
+        # round-off, without building a Vandermonde matrix and its SVD for every run
+        ds = s - s.mean()
+        return float(np.dot(ds, a - a.mean()) / np.dot(ds, ds))
     if definition == "secant":
         return float((a[-1] - a[0]) / (s[-1] - s[0]))
     starts = np.arange(s[0], s[-1] - window_m + 1e-15, 0.25 * window_m)
@@ -797,32 +840,33 @@ def _estimate_rows(params: BubbleParams) -> int:
     return min(rows, params.max_steps + 1)
 
 
-def _finish(params, hist, rows, snap_c, snap_v, snap_p, wall):
-    """Build a BubbleResult from one run's raw kernel outputs."""
-    h = hist[:rows]
+def _finish(params, h, snap_c, snap_v, snap_p, wall):
+    """Build a BubbleResult from one run's raw kernel outputs (``h``: (N_HIST, rows), the
+    history by quantity; its rows become the result's series without a copy)."""
     xi_node, xi_cell, _ = grid(params)
-    t = h[:, H_TIME]
-    zf = h[:, H_FRONT_Z]
+    t = h[H_TIME]
+    zf = h[H_FRONT_Z]
     snap_t = np.asarray(params.snapshot_times_s)
-    amp = -h[:, H_PMIN]
+    amp = -h[H_PMIN]
     late = t >= params.transient_s
     ampl = amplification(t, -zf, amp, params.transient_s, params.amplification_definition,
                          params.slope_window_m)
+    vmax, defmax = h[H_VMAX], h[H_DEFMAX]
     return BubbleResult(
         params=params, xi_node_m=xi_node, xi_cell_m=xi_cell,
         snapshot_times_s=snap_t, snapshot_front_z_m=np.interp(snap_t, t, zf),
         pressure_pa=snap_p, particle_fraction=snap_c, grain_velocity_m_s=snap_v,
-        time_s=t, front_z_m=zf, front_velocity_m_s=h[:, H_FRONT_V].copy(),
-        pressure_min_pa=h[:, H_PMIN].copy(), velocity_max_m_s=h[:, H_VMAX].copy(),
-        deficit_max=h[:, H_DEFMAX].copy(), deficit_integral_m=h[:, H_DEFICIT].copy(),
-        jump_residual_rel=h[:, H_JUMP].copy(), dt_s=h[:, H_DT].copy(),
+        time_s=t, front_z_m=zf, front_velocity_m_s=h[H_FRONT_V],
+        pressure_min_pa=h[H_PMIN], velocity_max_m_s=vmax,
+        deficit_max=defmax, deficit_integral_m=h[H_DEFICIT],
+        jump_residual_rel=h[H_JUMP], dt_s=h[H_DT],
         amplification_pa_per_m=ampl,
-        velocity_ratio=float(np.max(h[late, H_VMAX]) / h[0, H_VMAX]),
+        velocity_ratio=float(np.max(vmax[late]) / vmax[0]),
         pressure_ratio=float(np.max(amp[late]) / amp[0]),
-        deficit_ratio=float(np.max(h[late, H_DEFMAX]) / h[0, H_DEFMAX]),
-        velocity_ratio_final=float(h[-1, H_VMAX] / h[0, H_VMAX]),
+        deficit_ratio=float(np.max(defmax[late]) / defmax[0]),
+        velocity_ratio_final=float(vmax[-1] / vmax[0]),
         pressure_ratio_final=float(amp[-1] / amp[0]),
-        deficit_ratio_final=float(h[-1, H_DEFMAX] / h[0, H_DEFMAX]),
+        deficit_ratio_final=float(defmax[-1] / defmax[0]),
         distance_m=float(-zf[-1]), wall_time_s=wall)
 
 
@@ -848,7 +892,7 @@ def run_bubble(params: BubbleParams | None = None) -> BubbleResult:
     ns = snap_t.size
     rows_alloc = _estimate_rows(params)
     while True:
-        hist = np.empty((rows_alloc, N_HIST))
+        series = np.empty((N_HIST, rows_alloc))     # history by quantity (see _finish)
         snap_c = np.empty((ns, n))
         snap_v = np.empty((ns, n))
         snap_p = np.empty((ns, n + 1))
@@ -859,7 +903,7 @@ def run_bubble(params: BubbleParams | None = None) -> BubbleResult:
             params.air_viscosity_pa_s, params.gravity_m_s2, params.grain_density_kg_m3,
             params.diffusivity_mode == "local", params.diffusion_in_flowing_region,
             params.safety_factor, SCHEME_CODES[params.advection_scheme],
-            snap_c, snap_v, snap_p, hist)
+            snap_c, snap_v, snap_p, series.T)
         wall = time.perf_counter() - start
         if status == _TOO_MANY_STEPS and rows_alloc < params.max_steps + 1:
             rows_alloc = min(4 * rows_alloc, params.max_steps + 1)
@@ -867,7 +911,7 @@ def run_bubble(params: BubbleParams | None = None) -> BubbleResult:
         break
     if status != _OK:
         _raise_status(params, status)
-    return _finish(params, hist, rows, snap_c, snap_v, snap_p, wall)
+    return _finish(params, series[:, :rows], snap_c, snap_v, snap_p, wall)
 
 
 _BATCH_VARYING = ("J", "permeability_m2", "c_max")
@@ -876,10 +920,15 @@ _BATCH_VARYING = ("J", "permeability_m2", "c_max")
 def run_bubble_batch(params_list) -> list:
     """Run many bubbles in parallel on all cores (numba prange over runs).
 
+    The runs are handed to the threads one at a time, longest first by their step
+    estimate, so the threads finish together although the runs differ in length several
+    times; each run's result does not depend on the thread or the order.
+
     The parameter sets may differ only in ``J``, ``permeability_m2`` and ``c_max`` (what
     the sweeps vary; the grid and time axis are shared); anything else raises
     ParameterError. Runs needing more history rows than allocated are re-run alone.
-    Returns a list of :class:`BubbleResult` in input order.
+    Returns a list of :class:`BubbleResult` in input order; their per-step series are views
+    into one buffer of the batch (kept while any of the results is).
     """
     params_list = list(params_list)
     if not params_list:
@@ -899,27 +948,40 @@ def run_bubble_batch(params_list) -> list:
     n, nf = base.n_cells, base.n_cells_above
     snap_t = np.asarray(base.snapshot_times_s, dtype=float)
     ns = snap_t.size
-    inits = [initial_profiles(prm) for prm in params_list]
+    # the initial state depends on c_max alone of the varying fields: once per value
+    by_c_max = {}
+    for prm in params_list:
+        if prm.c_max not in by_c_max:
+            by_c_max[prm.c_max] = initial_profiles(prm)
+    inits = [by_c_max[prm.c_max] for prm in params_list]
     c0 = np.stack([i[0] for i in inits])
     v0 = np.stack([i[1] for i in inits])
     p0 = np.stack([i[2] for i in inits])
     rows_alloc = np.array([_estimate_rows(prm) for prm in params_list], dtype=np.int64)
     offsets = np.concatenate(([0], np.cumsum(rows_alloc))).astype(np.int64)
-    hist = np.empty((int(offsets[-1]), N_HIST))
+    # by quantity, so that each result's series are contiguous rows of this one buffer
+    series = np.empty((N_HIST, int(offsets[-1])))
     snap_c = np.empty((nr, ns, n))
     snap_v = np.empty((nr, ns, n))
     snap_p = np.empty((nr, ns, n + 1))
     rows = np.zeros(nr, dtype=np.int64)
     status = np.zeros(nr, dtype=np.int64)
+    # Load balance: the runs differ in length several times (the step count follows D/dξ²,
+    # i.e. K), so they are handed out one at a time (chunk size 1), longest first by the
+    # step estimate: a thread that finishes early takes the next run instead of idling
+    # behind a static split of the index range (the longest-processing-time rule).
+    order = np.argsort(-rows_alloc, kind="stable").astype(np.int64)
     start = time.perf_counter()
-    _integrate_batch(c0, v0, p0, nf, base.mesh_m, base.duration_s, snap_t,
-                     np.array([prm.J for prm in params_list], dtype=float),
-                     np.array([prm.permeability_m2 for prm in params_list], dtype=float),
-                     np.array([prm.c_max for prm in params_list], dtype=float),
-                     base.gamma, base.p0_pa, base.air_viscosity_pa_s, base.gravity_m_s2,
-                     base.grain_density_kg_m3, base.diffusivity_mode == "local",
-                     base.diffusion_in_flowing_region, base.safety_factor,
-                     SCHEME_CODES[base.advection_scheme], snap_c, snap_v, snap_p, hist, offsets, rows, status)
+    with numba.parallel_chunksize(1):
+        _integrate_batch(c0, v0, p0, nf, base.mesh_m, base.duration_s, snap_t,
+                         np.array([prm.J for prm in params_list], dtype=float),
+                         np.array([prm.permeability_m2 for prm in params_list], dtype=float),
+                         np.array([prm.c_max for prm in params_list], dtype=float),
+                         base.gamma, base.p0_pa, base.air_viscosity_pa_s, base.gravity_m_s2,
+                         base.grain_density_kg_m3, base.diffusivity_mode == "local",
+                         base.diffusion_in_flowing_region, base.safety_factor,
+                         SCHEME_CODES[base.advection_scheme], snap_c, snap_v, snap_p,
+                         series, offsets, order, rows, status)
     wall = (time.perf_counter() - start) / nr
     results = []
     for r, prm in enumerate(params_list):
@@ -928,7 +990,7 @@ def run_bubble_batch(params_list) -> list:
             continue
         if status[r] != _OK:
             _raise_status(prm, status[r])
-        results.append(_finish(prm, hist[offsets[r]:offsets[r + 1]], int(rows[r]),
+        results.append(_finish(prm, series[:, offsets[r]:offsets[r] + rows[r]],
                                snap_c[r], snap_v[r], snap_p[r],
                                wall))
     return results
