@@ -1554,13 +1554,15 @@ def isotonic_closure(deficit, drive, acceleration):
 
 
 def _cv_r2(samples: ReleaseSamples, n_folds: int = 10):
-    """Held-out R² of the linear and the monotone closure, folds of whole events."""
-    ne = samples.n_events
+    """Held-out R² of the linear and the monotone closure, folds of whole events (of whole
+    (event, slab) phases when there are fewer than 3 events, as the intervals)."""
+    unit = samples.event if samples.n_events >= 3 else samples.phase
+    ne = int(unit.max()) + 1 if unit.size else 0
     if ne < 3:
         return math.nan, math.nan
     fold = np.arange(ne) % min(n_folds, ne)
     rng = np.random.default_rng(12345)
-    fold = rng.permutation(fold)[samples.event]
+    fold = rng.permutation(fold)[unit]
     a, X, d, g = (samples.acceleration_m_s2, samples.regressor_m_s2, samples.deficit,
                   samples.drive_m_s2)
     pred_l = np.empty_like(a)
