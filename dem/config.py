@@ -53,6 +53,24 @@ they first land (φ ≈ 0.46 measured on a 1 mm section at k = 1.5e5, E = 1e7) a
 more slowly. The packing cache key then omits the cohesion strengths (every strength shares
 the dry packing of the same material/geometry) but keeps whether the sjkr model is in the
 pair style and the protocol flag.
+
+Preparation (packing fraction)
+------------------------------
+``protocol.preparation = "poured"`` (default) fills and settles at the material's friction:
+a μ = 0.4 pour jams loose, between random loose and random close packing, below the
+experiment's c = 0.61 ± 0.02. ``"dense"`` fills and settles the same pour at the sliding
+friction ``protocol.preparation_friction`` for every contact (bead–bead and bead–wall), with
+no rolling friction and the restitution ``protocol.preparation_restitution``: the beads slide
+past each other into a denser random packing (a frictionless pour approaches random close
+packing; the packing fraction falls as this friction rises, which is the knob), and the
+lower restitution damps the beads that a nearly frictionless bed sends bouncing up, which
+would otherwise hold the ceiling criterion for tens of ms (lowering it also lowers the
+packing fraction a little; the default pair is chosen for c ≈ 0.61). Then the material's
+friction (sliding and rolling) and restitution are restored and the bed settles again under
+the same criterion, from its first check: the bed the later stages see is at rest with the
+material's contact law. The measured packing fractions are in the README. A poured config's
+packing key omits the three keys (the poured deck reads none of them), so it is unchanged by
+their existence; a dense one includes them.
 """
 from __future__ import annotations
 
@@ -69,6 +87,7 @@ __all__ = ["Material", "Geometry", "TimeStepping", "Protocol", "Output", "Sectio
            "load_config", "config_from_mapping", "rayleigh_time_s", "to_toml"]
 
 ROLLING_MODELS = ("epsd2", "epsd", "cdt", "none")
+PREPARATIONS = ("poured", "dense")
 MAX_COHESIVE_OVERLAP = 0.1     # largest allowed sjkr equilibrium overlap δ_eq / R* (docstring)
 
 
@@ -267,6 +286,13 @@ class Protocol:
                                                 # (the blockage front experiment; 0: never)
     processors_z: int = 0                       # MPI ranks along z (0: all ranks along z)
     cohesion_during_settle: bool = False        # false: pour/settle at k = 0, switch sjkr on after
+    preparation: str = "poured"                 # "poured": fill and settle at the material's
+                                                # contact law; "dense": fill and settle at
+                                                # preparation_friction/_restitution (rolling
+                                                # friction 0), restore the material's, settle
+                                                # again (module docstring)
+    preparation_friction: float = 0.07          # dense: sliding μ of every contact while it packs
+    preparation_restitution: float = 0.5        # dense: restitution of every contact while it packs
 
     def __post_init__(self):
         if not isinstance(self.seed, int) or not 1 <= self.seed < 2**31 - 1:
@@ -286,6 +312,9 @@ class Protocol:
                                  "true or false")
         if not isinstance(self.processors_z, int) or self.processors_z < 0:
             raise ParameterError("protocol.processors_z", self.processors_z, "an integer >= 0")
+        require_choice("protocol.preparation", self.preparation, PREPARATIONS)
+        require_range("protocol.preparation_friction", self.preparation_friction, 0.0, 1.0)
+        require_range("protocol.preparation_restitution", self.preparation_restitution, 0.05, 1.0)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -369,11 +398,17 @@ class SectionConfig:
             # settled at k = 0 (module docstring): only the presence of the sjkr model matters
             del material["cohesion_bead_j_m3"], material["cohesion_wall_j_m3"]
             material["sjkr_model"] = self.material.cohesive
+        protocol = {k: v for k, v in m["protocol"].items()
+                    if k not in ("static_s", "flow_s", "blocked_s", "wall_shear_m_s")}
+        if self.protocol.preparation == "poured":
+            # the poured deck never reads them: poured keys stay those of the configs (and the
+            # cached packings) from before the dense preparation existed
+            for key in ("preparation", "preparation_friction", "preparation_restitution"):
+                del protocol[key]
         relevant = {
             "material": material, "geometry": m["geometry"],
             "timestep_s": self.timestep_s,
-            "protocol": {k: v for k, v in m["protocol"].items()
-                         if k not in ("static_s", "flow_s", "blocked_s", "wall_shear_m_s")},
+            "protocol": protocol,
             "extra": dict(extra or {}),
         }
         blob = json.dumps(relevant, sort_keys=True, default=str).encode()

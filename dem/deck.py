@@ -19,6 +19,9 @@ Stages (SPEC §6):
    ``settle_min_s``; criterion in dem/run.py). With cohesion (and the default
    ``protocol.cohesion_during_settle = false``) fill and settle run at sjkr k = 0 and
    :attr:`Deck.cohesion_on` sets the configured k right after (dem/config.py says why).
+   With ``protocol.preparation = "dense"`` the fill and this loop run at the reduced friction
+   and restitution, :attr:`Deck.restore_friction` brings the material's back, and the same
+   loop runs again from its first check (dem/config.py, "Preparation").
 4. **open** — ``unfix`` the plug wall and mesh (after the box top has come down to the
    settled column plus ``headroom_m``: :attr:`Deck.tighten`).
 5. **flow** — ``run`` for ``flow_s``.
@@ -143,6 +146,8 @@ class Deck:
     layout: SectionLayout
     _mesh_segments: int = 48
     cohesion_on: tuple = ()            # commands that switch sjkr on after settling
+    restore_friction: tuple = ()       # dense preparation: the material's friction, after the
+                                       # reduced-friction settle (then the bed settles again)
     bulk_top_m: float = 0.0            # settle criterion: bulk = beads below this height
     settle_ceiling_m: float = 0.0      # … and no bead above this one (nothing still falling)
     settle_top_velocity_m_s: float = 0.0   # … and the top layer's rms speed below this
@@ -166,18 +171,32 @@ class Deck:
                 "newton off", "communicate single vel yes", "units si", "processors 1 1 *",
                 f"read_restart {restart_path}"]
 
-    def settle_loop_text(self) -> list[str]:
-        """The settle criterion as a LIGGGHTS loop (file deck only; in-process mirrors it)."""
+    def _settle_loop(self, name: str, min_checks: int) -> list[str]:
         return [
-            f"variable settle_i loop {self.settle_max_checks}",
-            "label settle_loop",
+            f"variable {name}_i loop {self.settle_max_checks}",
+            f"label {name}_loop",
             f"run {self.settle_chunk_steps}",
-            f'if "${{settle_i}} >= {self.settle_min_checks} && ${{vrms_bulk}} < {self.settle_velocity_m_s:.6g}'
+            f'if "${{{name}_i}} >= {min_checks} && ${{vrms_bulk}} < {self.settle_velocity_m_s:.6g}'
             f' && ${{vrms_top}} < {self.settle_top_velocity_m_s:.6g}'
-            f' && ${{z_max}} < {self.settle_ceiling_m:.10g}" then "jump SELF settle_done"',
-            "next settle_i",
-            "jump SELF settle_loop",
-            "label settle_done",
+            f' && ${{z_max}} < {self.settle_ceiling_m:.10g}" then "jump SELF {name}_done"',
+            f"next {name}_i",
+            f"jump SELF {name}_loop",
+            f"label {name}_done",
+        ]
+
+    def settle_loop_text(self) -> list[str]:
+        """The settle criterion as a LIGGGHTS loop (file deck only; in-process mirrors it).
+        A dense preparation runs it twice: at the reduced friction, then (after
+        :attr:`restore_friction`) at the material's, from its first check on."""
+        lines = self._settle_loop("settle", self.settle_min_checks)
+        if self.restore_friction:
+            lines = [*self._settle_loop("reduced", self.settle_min_checks),
+                     'print "granpipe: reduced-friction settle stopped at step ${stepnow} with '
+                     'bulk vrms = ${vrms_bulk} m/s"',
+                     *self.restore_friction,
+                     *self._settle_loop("settle", 1)]
+        return [
+            *lines,
             'print "granpipe: settle stopped at step ${stepnow} with vrms = ${vrms} m/s, '
             'bulk vrms = ${vrms_bulk} m/s, top vrms = ${vrms_top} m/s, z_max = ${z_max} m"',
             *self.cohesion_on,
@@ -259,16 +278,21 @@ def build_deck(cfg: SectionConfig, mesh_dir: str = ".") -> Deck:
     physics = []
     if min(m.youngs_modulus_pa, m.wall_youngs_modulus_pa) < 5e6:
         physics.append("soft_particles yes")     # LIGGGHTS refuses E < 5e6 Pa in SI otherwise
+    restitution_m3 = ("fix m3 all property/global coefficientRestitution peratomtypepair "
+                      + _pairtable(m.restitution_bead, m.restitution_wall))
+    friction_m4 = ("fix m4 all property/global coefficientFriction peratomtypepair "
+                   + _pairtable(m.friction_bead, m.friction_wall))
+    rolling_m5 = ("fix m5 all property/global coefficientRollingFriction peratomtypepair "
+                  + _pairtable(m.rolling_friction_bead, m.rolling_friction_wall))
     physics += [
         f"neighbor {skin:.6g} bin", "neigh_modify delay 0",
         f"fix m1 all property/global youngsModulus peratomtype {m.youngs_modulus_pa:.10g} {m.wall_youngs_modulus_pa:.10g}",
         f"fix m2 all property/global poissonsRatio peratomtype {m.poisson_ratio:.10g} {m.wall_poisson_ratio:.10g}",
-        f"fix m3 all property/global coefficientRestitution peratomtypepair {_pairtable(m.restitution_bead, m.restitution_wall)}",
-        f"fix m4 all property/global coefficientFriction peratomtypepair {_pairtable(m.friction_bead, m.friction_wall)}",
+        restitution_m3,
+        friction_m4,
     ]
     if m.rolling_model != "none":
-        physics.append("fix m5 all property/global coefficientRollingFriction peratomtypepair "
-                       + _pairtable(m.rolling_friction_bead, m.rolling_friction_wall))
+        physics.append(rolling_m5)
     physics_m6 = ("fix m6 all property/global cohesionEnergyDensity peratomtypepair "
                   + _pairtable(m.cohesion_bead_j_m3, m.cohesion_wall_j_m3))
     if m.cohesive:
@@ -324,9 +348,26 @@ def build_deck(cfg: SectionConfig, mesh_dir: str = ".") -> Deck:
     cohesion_on = []
     if m.cohesive and not p.cohesion_during_settle:
         cohesion_on = [physics_m6]
+    # Dense preparation (dem/config.py): fill and settle at the reduced friction, then the
+    # material's friction comes back (re-issued fixes take effect at the next `run`, pre yes)
+    # and the bed settles again under the same criterion.
+    reduce_friction, restore_friction = [], []
+    if p.preparation == "dense":
+        reduce_friction = ["fix m4 all property/global coefficientFriction peratomtypepair "
+                           + _pairtable(p.preparation_friction, p.preparation_friction)]
+        restore_friction = [friction_m4]
+        if p.preparation_restitution != m.restitution_bead or p.preparation_restitution != m.restitution_wall:
+            reduce_friction.append("fix m3 all property/global coefficientRestitution peratomtypepair "
+                                   + _pairtable(p.preparation_restitution, p.preparation_restitution))
+            restore_friction.append(restitution_m3)
+        if m.rolling_model != "none":
+            reduce_friction.append("fix m5 all property/global coefficientRollingFriction "
+                                   "peratomtypepair " + _pairtable(0.0, 0.0))
+            restore_friction.append(rolling_m5)
     fill = [
         *(["fix m6 all property/global cohesionEnergyDensity peratomtypepair " + _pairtable(0.0, 0.0)]
           if cohesion_on else []),                                                 # k = 0
+        *reduce_friction,
         *templates,
         f"fix pdd all particledistribution/discrete/numberbased {seeds[0]} {len(templates)} " + " ".join(weights),
         f"region fillreg cylinder z 0.0 0.0 {g.tube_radius_m - m.max_radius_m - 1e-7:.10g} "
@@ -386,7 +427,7 @@ def build_deck(cfg: SectionConfig, mesh_dir: str = ".") -> Deck:
         flow_thermo=tuple(flow_thermo), arch_zone=arch_zone,
         flow_chunk_steps=_steps(o.snapshot_interval_s or p.flow_s or dt, dt),
         dt_s=dt, n_beads=n, layout=layout, _mesh_segments=g.mesh_segments,
-        cohesion_on=tuple(cohesion_on), bulk_top_m=bulk_top, settle_ceiling_m=settle_ceiling,
+        cohesion_on=tuple(cohesion_on), restore_friction=tuple(restore_friction), bulk_top_m=bulk_top, settle_ceiling_m=settle_ceiling,
         settle_top_velocity_m_s=min(SURFACE_SPEED_FACTOR * p.settle_velocity_m_s, MAX_SURFACE_SPEED_M_S))
 
 

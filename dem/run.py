@@ -28,7 +28,9 @@ Why not the rms speed of all beads: a 20 mm bed's v_rms plateaued at 4.6 mm/s, a
 the sum while the bulk under them is at rest. The same LIGGGHTS variables (``v_vrms_bulk``,
 ``v_z_max``, thresholds rounded as the deck prints them, :meth:`dem.deck.Deck.settle_test`)
 and the same chunks drive the file deck's loop, hence the same bed. A bed that has not
-settled by ``settle_max_s`` is an error. After settling, a cohesive config switches sjkr on
+settled by ``settle_max_s`` is an error. A dense preparation (dem/config.py) meets the
+criterion twice: at its reduced friction, then, after ``Deck.restore_friction``, with the
+material's, from the first check on. After settling, a cohesive config switches sjkr on
 (``Deck.cohesion_on``; dem/config.py explains why the bed is poured dry).
 
 Settled packings are cached as LIGGGHTS restart files named by
@@ -347,6 +349,31 @@ def _settle(engine, deck: Deck, hooks, clock, run_dir, started):
         if hasattr(h, "stage_started"):
             h.stage_started("settle", engine.time_s)
     t_wall = time.perf_counter()
+    out = {}
+    if deck.restore_friction:
+        # dense preparation: settle at the reduced friction, restore it, settle again
+        first = _settle_loop(engine, deck, active, clock, run_dir, started, t_wall,
+                             deck.settle_min_checks, "reduced friction")
+        out = {"reduced_friction_settle_steps": first["settle_steps"],
+               "reduced_friction_bulk_vrms_m_s": first["settled_bulk_vrms_m_s"]}
+        engine.commands(deck.restore_friction)     # takes effect at the next run (pre yes)
+        rest = _settle_loop(engine, deck, active, clock, run_dir, started, t_wall, 1,
+                            "restored friction", steps_before=first["settle_steps"])
+        out["restored_friction_settle_steps"] = rest["settle_steps"]
+        rest["settle_steps"] += first["settle_steps"]
+        out.update(rest)
+    else:
+        out = _settle_loop(engine, deck, active, clock, run_dir, started, t_wall,
+                           deck.settle_min_checks, "")
+    engine.commands(deck.cohesion_on)              # takes effect at the next run (pre yes)
+    out["settle_wall_s"] = time.perf_counter() - t_wall
+    return out
+
+
+def _settle_loop(engine, deck: Deck, active, clock, run_dir, started, t_wall, min_checks, what,
+                 steps_before=0):
+    """One settle loop of the file deck's (``Deck._settle_loop``): chunks until the criterion
+    holds from the ``min_checks``-th check on."""
     for i in range(1, deck.settle_max_checks + 1):
         if active:
             _run_stage(engine, "settle", deck.settle_chunk_steps, active, [], clock,
@@ -358,17 +385,16 @@ def _settle(engine, deck: Deck, hooks, clock, run_dir, started):
         vrms_bulk = engine.variable("vrms_bulk")
         vrms_top = engine.variable("vrms_top")
         z_max = engine.variable("z_max")
-        clock.report("settle", i * deck.settle_chunk_steps,
+        clock.report("settle", steps_before + i * deck.settle_chunk_steps,
                      deck.settle_min_checks * deck.settle_chunk_steps, engine.time_s, t_wall, 0)
         if not math.isfinite(vrms) or vrms > BLOWUP_SPEED_M_S:
             raise BlowUpError(f"settle: rms bead speed {vrms:.3g} m/s at step {engine.step}")
-        if i >= deck.settle_min_checks and deck.settle_test(vrms_bulk, vrms_top, z_max):
-            engine.commands(deck.cohesion_on)      # takes effect at the next run (pre yes)
+        if i >= min_checks and deck.settle_test(vrms_bulk, vrms_top, z_max):
             return {"settle_steps": i * deck.settle_chunk_steps, "settled_vrms_m_s": vrms,
                     "settled_bulk_vrms_m_s": vrms_bulk, "settled_top_vrms_m_s": vrms_top,
-                    "settled_z_max_m": z_max,
-                    "settle_wall_s": time.perf_counter() - t_wall}
-    raise SettleError(f"bed not settled after {deck.settle_max_checks * deck.settle_chunk_steps} steps "
+                    "settled_z_max_m": z_max}
+    raise SettleError(f"bed not settled{' at ' + what if what else ''} after "
+                      f"{deck.settle_max_checks * deck.settle_chunk_steps} steps "
                       f"({deck.settle_max_checks * deck.settle_chunk_steps * deck.dt_s:.3g} s): "
                       f"bulk v_rms = {vrms_bulk:.3g} m/s (protocol.settle_velocity_m_s = "
                       f"{deck.settle_velocity_m_s}), top-layer v_rms = {vrms_top:.3g} m/s, "
@@ -516,7 +542,9 @@ def run_section_inprocess(cfg: SectionConfig, run_dir, *, cache_dir=None, use_ca
                         atomic_write_json(meta_path, {k: summary[k] for k in
                                                       ("settle_steps", "settled_vrms_m_s", "settle_wall_s",
                                                        "settled_bulk_vrms_m_s", "settled_top_vrms_m_s",
-                                                       "settled_z_max_m") if k in summary})
+                                                       "settled_z_max_m", "reduced_friction_settle_steps",
+                                                       "reduced_friction_bulk_vrms_m_s",
+                                                       "restored_friction_settle_steps") if k in summary})
             summary["from_cache"] = bool(from_cache)
             clock.n_beads = engine.natoms
             summary["settled"] = settled_measurements(engine, cfg, deck)

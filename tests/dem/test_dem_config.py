@@ -32,6 +32,10 @@ def _err(mapping):
     ({"protocol": {"seed": 0}}, "protocol.seed"),
     ({"time": {"rayleigh_fraction": 0.8}}, "time.rayleigh_fraction"),
     ({"solver": {"x": 1}}, "solver"),                                       # unknown table
+    ({"protocol": {"preparation": "tapped"}}, "protocol.preparation"),
+    ({"protocol": {"preparation_friction": -0.1}}, "protocol.preparation_friction"),
+    ({"protocol": {"preparation_friction": 1.5}}, "protocol.preparation_friction"),
+    ({"protocol": {"preparation_restitution": 0.0}}, "protocol.preparation_restitution"),
 ])
 def test_bad_input_named(mapping, name):
     assert _err(mapping).name == name
@@ -107,3 +111,19 @@ def test_cohesion_beyond_sjkr_hertz_balance_refused():
         config_from_mapping({"material": {**soft, "cohesion_wall_j_m3": 4e4}}, load_extensions=False)
     config_from_mapping({"material": {"cohesion_bead_j_m3": 1.5e5, "cohesion_wall_j_m3": 3e5}},
                         load_extensions=False)
+
+
+def test_preparation_in_packing_key_only_when_dense():
+    """A poured config's key ignores the dense preparation's keys (the poured deck reads
+    neither, so packings cached before they existed stay valid); a dense one depends on both."""
+    key = lambda **p: config_from_mapping({"protocol": p}, load_extensions=False).packing_key()  # noqa: E731
+    poured = key()
+    assert key(preparation_friction=0.3) == poured
+    dense = key(preparation="dense")
+    assert dense != poured
+    assert key(preparation="dense", preparation_friction=0.2) != dense
+    assert key(preparation_restitution=0.3) == poured
+    assert key(preparation="dense", preparation_restitution=0.3) != dense
+    err = _err({"protocol": {"preparation_friction": 2.0}})
+    assert "protocol.preparation_friction" in str(err) and "[0.0, 1.0]" in str(err)
+    assert "'poured', 'dense'" in str(_err({"protocol": {"preparation": "tapped"}}))

@@ -36,6 +36,34 @@ def test_deck_commands_as_data():
     assert "soft_particles yes" in build_deck(_cfg(material={"youngs_modulus_pa": 1e6})).physics
 
 
+def test_dense_preparation_deck():
+    """Dense: the fill and first settle loop at the reduced friction (no rolling friction)
+    and restitution, the material's re-issued, then the same settle loop again from its first
+    check; poured: one loop, nothing re-issued."""
+    poured = build_deck(_cfg())
+    assert poured.restore_friction == ()
+    assert not any("coefficientFriction" in c for c in poured.fill)
+    assert "\n".join(poured.settle_loop_text()).count("label ") == 2
+    deck = build_deck(_cfg(protocol={"preparation": "dense", "preparation_friction": 0.15}))
+    reduced = "\n".join(deck.fill[:3])
+    assert "coefficientFriction peratomtypepair 2 0.15 0.15 0.15 0.15" in reduced
+    assert "coefficientRollingFriction peratomtypepair 2 0 0 0 0" in reduced
+    assert "coefficientRestitution peratomtypepair 2 0.5 0.5 0.5 0.5" in reduced
+    assert sorted(deck.restore_friction) == sorted(c for c in deck.physics
+                                                   if c.startswith(("fix m3 ", "fix m4 ", "fix m5 ")))
+    assert "coefficientFriction peratomtypepair 2 0.4 0.4 0.4 0.4" in deck.restore_friction[0]
+    loop = deck.settle_loop_text()
+    i_restore = loop.index(deck.restore_friction[0])
+    assert loop.index("label reduced_done") < i_restore < loop.index("label settle_loop")
+    assert f">= {deck.settle_min_checks} " in loop[3] and '"${settle_i} >= 1 ' in loop[loop.index("label settle_loop") + 2]
+    text = deck.text()
+    assert text.index("label reduced_loop") < text.index("label settle_done") < text.index("unfix meshwall")
+    # without rolling friction only the sliding friction is reduced and restored
+    none = build_deck(_cfg(material={"rolling_model": "none"},
+                           protocol={"preparation": "dense", "preparation_restitution": 0.9}))
+    assert len(none.restore_friction) == 1 and "coefficientRollingFriction" not in "\n".join(none.fill)
+
+
 def test_seed_changes_only_seeds():
     a = build_deck(_cfg(protocol={"seed": 1})).text()
     b = build_deck(_cfg(protocol={"seed": 2})).text()
