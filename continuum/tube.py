@@ -92,7 +92,7 @@ Boundaries
 - optional outlet pressure forcing (``outlet_forcing``): the outside pressure below the
   constriction becomes p_out(t) = p₀ + δp(t), t counted from the opening, with the DEM's
   waveforms (``[air]`` ``outlet_forcing`` of a run config: square, sine or a piecewise-linear
-  table, amplitude/offset/period/duty/phase; :func:`outlet_pressure_offset`). Both outlet laws
+  table, amplitude/offset/period/duty/phase; continuum/forcing.py). Both outlet laws
   and the Darcy stage see p_out where they saw p₀; so does the air law's g_eff, so that an
   injection (δp > 0) pushes against the grains in the orifice. This is what makes the model
   a DEM section's continuum twin (validation/twin.py).
@@ -164,10 +164,12 @@ import numpy as np
 from numba import njit
 
 from continuum import relations as rel
+from continuum.forcing import (FORCING_KEYS, OUTLET_FORCINGS, forcing_arguments,
+                               outlet_pressure_offset, validate_outlet_forcing)
 from continuum.validate import ParameterError, require_choice, require_positive, require_range
 
 __all__ = ["TubeParams", "TubeState", "TubeResult", "TubeStepper", "advance_tube",
-           "beverloo_flux_m_s", "initial_static_column", "outlet_pressure_offset", "OUTLET_FORCINGS", "state_from_profiles", "run_tube",
+           "beverloo_flux_m_s", "initial_static_column", "state_from_profiles", "run_tube",
            "air_density_at", "pressure_from_state"]
 
 # Reference air density at p₀ (kg/m³; dry air at 20 °C). Air inertia is neglected, so only
@@ -185,17 +187,6 @@ JAM_TOLERANCE = 1e-12
 
 # Outlet laws (TubeParams.outlet_law) and their kernel codes.
 OUTLET_LAWS = ("air", "beverloo")
-# Outlet pressure forcings (TubeParams.outlet_forcing); the index is the kernel's code. The
-# same names and keys as the DEM's [air] outlet_forcing (coupling/params.py).
-OUTLET_FORCINGS = ("none", "square", "sine", "table")
-_OUTLET_FORCING_KEYS = {
-    "outlet_amplitude_pa": ("square", "sine"),
-    "outlet_period_s": ("square", "sine", "table"),
-    "outlet_duty": ("square",),
-    "outlet_phase": ("square", "sine"),
-    "outlet_table_time_s": ("table",),
-    "outlet_table_pressure_pa": ("table",),
-}
 
 
 def beverloo_flux_m_s(aperture_m: float, c_max: float = rel.C_MAX_ASSUMED,
@@ -380,72 +371,23 @@ class TubeParams:
         require_positive("dt_max_s", self.dt_max_s)
 
     def _validate_outlet_forcing(self) -> None:
-        kind = self.outlet_forcing
-        require_choice("outlet_forcing", kind, OUTLET_FORCINGS)
         defaults = {f.name: f.default for f in dataclasses.fields(self)}
-        for key, kinds in _OUTLET_FORCING_KEYS.items():
-            if kind not in kinds and getattr(self, key) != defaults[key]:
-                raise ParameterError(key, getattr(self, key), "unset unless outlet_forcing is "
-                                     "one of " + ", ".join(repr(k) for k in kinds))
-        if kind == "none":
-            return
-        if self.closed_ends:
-            raise ParameterError("outlet_forcing", kind,
+        values = {k: getattr(self, k) for k in ("outlet_forcing", "outlet_offset_pa",
+                                                *FORCING_KEYS)}
+        table = validate_outlet_forcing(values, defaults, self.p0_pa)
+        if self.outlet_forcing != "none" and self.closed_ends:
+            raise ParameterError("outlet_forcing", self.outlet_forcing,
                                  "'none' when closed_ends is set (the outlet is shut)")
-        half = 0.5 * self.p0_pa
-        require_range("outlet_offset_pa", self.outlet_offset_pa, -half, half)
-        if kind in ("square", "sine"):
-            require_range("outlet_amplitude_pa", self.outlet_amplitude_pa, 0.0, half,
-                          lo_open=True)
-            if self.outlet_period_s is None:
-                raise ParameterError("outlet_period_s", None,
-                                     f"a period in s (outlet_forcing = {kind!r} needs one)")
-            require_range("outlet_phase", self.outlet_phase, 0.0, 1.0, hi_open=True)
-        if self.outlet_period_s is not None:
-            require_range("outlet_period_s", self.outlet_period_s, 1e-6, 100.0)
-        if kind == "square":
-            require_range("outlet_duty", self.outlet_duty, 0.0, 1.0, lo_open=True, hi_open=True)
-        if kind == "table":
-            t, dp = self.outlet_table_time_s, self.outlet_table_pressure_pa
-            if t is None or dp is None:
-                raise ParameterError("outlet_table_time_s" if t is None else
-                                     "outlet_table_pressure_pa", None,
-                                     "a list of numbers (outlet_forcing = 'table' needs "
-                                     "outlet_table_time_s and outlet_table_pressure_pa)")
-            try:
-                t = tuple(float(x) for x in t)
-                dp = tuple(float(x) for x in dp)
-            except (TypeError, ValueError):
-                raise ParameterError("outlet_table_time_s", t, "two lists of numbers") from None
-            if len(t) != len(dp) or len(t) < 2:
-                raise ParameterError("outlet_table_pressure_pa", list(dp),
-                                     f"as many points as outlet_table_time_s ({len(t)}), "
-                                     "at least 2")
-            if not all(map(math.isfinite, t + dp)) or t[0] != 0.0 or \
-                    any(b <= a for a, b in zip(t, t[1:])):
-                raise ParameterError("outlet_table_time_s", list(t),
-                                     "finite times increasing strictly from 0 s")
-            if max(abs(x) for x in dp) > half:
-                raise ParameterError("outlet_table_pressure_pa", list(dp),
-                                     f"values within ±{half:.6g} Pa")
-            if self.outlet_period_s is not None and self.outlet_period_s < t[-1]:
-                raise ParameterError("outlet_period_s", self.outlet_period_s,
-                                     f"at least the table's last time {t[-1]:.6g} s")
-            object.__setattr__(self, "outlet_table_time_s", t)
-            object.__setattr__(self, "outlet_table_pressure_pa", dp)
+        if table is not None:
+            object.__setattr__(self, "outlet_table_time_s", table[0])
+            object.__setattr__(self, "outlet_table_pressure_pa", table[1])
 
     # Derived quantities -------------------------------------------------------------------
     def outlet_forcing_arguments(self) -> tuple:
         """The forcing arguments of :func:`advance_tube` (out_kind .. out_table_dp)."""
-        kind = OUTLET_FORCINGS.index(self.outlet_forcing)
-        if self.outlet_forcing == "table":
-            tab_t = np.array(self.outlet_table_time_s, dtype=float)
-            tab_dp = np.array(self.outlet_table_pressure_pa, dtype=float)
-        else:
-            tab_t = tab_dp = np.zeros(2)
-        period = -1.0 if self.outlet_period_s is None else float(self.outlet_period_s)
-        return (kind, float(self.outlet_amplitude_pa), float(self.outlet_offset_pa), period,
-                float(self.outlet_duty), float(self.outlet_phase), tab_t, tab_dp)
+        return forcing_arguments({k: getattr(self, k) for k in ("outlet_forcing",
+                                                              "outlet_offset_pa",
+                                                              *FORCING_KEYS)})
 
     def outlet_pressure_pa(self, time_s):
         """p_out(t) = p₀ + δp(t), Pa, at times since the opening (s; scalar or array)."""
@@ -667,40 +609,6 @@ def outlet_air_flux(q_b, c_max, alpha, rho, g, p0, rho_a0, gamma, ell_o, phi,
         if hi - lo <= 1e-13 * hi:
             break
     return 0.5 * (lo + hi)
-
-
-@njit(cache=True)
-def outlet_pressure_offset(t, kind, amplitude, offset, period, duty, phase, table_t, table_dp):
-    """δp(t) of the outlet pressure forcing, Pa; t in s since the outlet opened (t < 0: 0).
-
-    ``kind``: 0 none, 1 square (offset + A for the first ``duty`` of each period, offset − A
-    after), 2 sine (offset + A sin 2π (t/T + phase)), 3 table (offset + δp linear between the
-    points ``table_t`` (s), ``table_dp`` (Pa), held after the last one, or repeated every
-    ``period`` when period > 0). The same waveforms, with the same arithmetic, as the DEM's
-    forced outlet (the ``[air]`` table's ``outlet_forcing``).
-    """
-    if kind == 0 or t < 0.0:
-        return 0.0
-    if kind == 3:
-        if period > 0.0:
-            t = t - period * math.floor(t / period)       # fmod for t ≥ 0 (numba has no fmod)
-        k = table_t.shape[0]
-        if t <= table_t[0]:
-            return offset + table_dp[0]
-        if t >= table_t[k - 1]:
-            return offset + table_dp[k - 1]
-        j = 1
-        while table_t[j] < t:
-            j += 1
-        w = (t - table_t[j - 1]) / (table_t[j] - table_t[j - 1])
-        return offset + table_dp[j - 1] + w * (table_dp[j] - table_dp[j - 1])
-    x = t / period + phase
-    frac = x - math.floor(x)
-    if kind == 1:
-        wave = 1.0 if frac < duty else -1.0
-    else:
-        wave = math.sin(2.0 * math.pi * frac)
-    return offset + amplitude * wave
 
 
 @njit(cache=True)

@@ -43,6 +43,8 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from continuum.forcing import (FORCING_KEYS, OUTLET_FORCINGS, forcing_arguments,
+                               outlet_pressure_offset, validate_outlet_forcing)
 from continuum.relations import (AIR_VISCOSITY_PA_S, GAMMA_AIR, GRAIN_DIAMETER_M, P0_PA)
 from continuum.validate import (ParameterError, require_choice, require_positive,
                                 require_range)
@@ -54,18 +56,6 @@ BOUNDARY_KINDS = ("open", "closed")
 THERMODYNAMICS = ("isentropic", "isothermal")
 PERMEABILITY_MODELS = ("carman_kozeny", "fixed")
 COLUMN_BOTTOMS = ("cone_top", "aperture")
-OUTLET_FORCINGS = ("none", "square", "sine", "table")
-# keys that belong to one forcing waveform only (a key set for another one is refused)
-_FORCING_KEYS = {
-    "outlet_amplitude_pa": ("square", "sine"),
-    "outlet_period_s": ("square", "sine", "table"),
-    "outlet_duty": ("square",),
-    "outlet_phase": ("square", "sine"),
-    "outlet_table_time_s": ("table",),
-    "outlet_table_pressure_pa": ("table",),
-}
-
-
 def _as_float_tuple(name: str, value: Any, lo: float | None = 0.0) -> tuple[float, ...]:
     if isinstance(value, (str, bytes)) or not hasattr(value, "__iter__"):
         raise ParameterError(name, value, "a list of finite real numbers")
@@ -231,65 +221,25 @@ class AirParams:
         self._validate_forcing()
 
     def _validate_forcing(self) -> None:
-        kind = self.outlet_forcing
-        require_choice("outlet_forcing", kind, OUTLET_FORCINGS)
         defaults = {f.name: f.default for f in dataclasses.fields(self)}
-        for key, kinds in _FORCING_KEYS.items():
-            if kind not in kinds and getattr(self, key) != defaults[key]:
-                raise ParameterError(key, getattr(self, key),
-                                     "unset unless outlet_forcing is one of "
-                                     + ", ".join(repr(k) for k in kinds))
-        if kind == "none":
-            if self.outlet_offset_pa != 0.0:
-                raise ParameterError("outlet_offset_pa", self.outlet_offset_pa,
-                                     "unset unless outlet_forcing is set (use bottom_pressure_pa "
-                                     "for a constant outlet pressure)")
-            return
-        if self.bottom_boundary != "open":
-            raise ParameterError("outlet_forcing", kind,
-                                 "'none' unless bottom_boundary = 'open' (the forcing is the "
-                                 "open outlet's pressure)")
-        if self.column_bottom != "aperture":
-            raise ParameterError("outlet_forcing", kind,
-                                 "'none' unless column_bottom = 'aperture' (the forcing must "
-                                 "reach the constriction)")
-        require_range("outlet_offset_pa", self.outlet_offset_pa, -0.5 * self.p0_pa,
-                      0.5 * self.p0_pa)
-        if kind in ("square", "sine"):
-            require_range("outlet_amplitude_pa", self.outlet_amplitude_pa, 0.0,
-                          0.5 * self.p0_pa, lo_open=True)
-            if self.outlet_period_s is None:
-                raise ParameterError("outlet_period_s", None,
-                                     f"a period in s (outlet_forcing = {kind!r} needs one)")
-            require_range("outlet_phase", self.outlet_phase, 0.0, 1.0, hi_open=True)
-        if self.outlet_period_s is not None:
-            require_range("outlet_period_s", self.outlet_period_s, 1e-6, 100.0)
-        if kind == "square":
-            require_range("outlet_duty", self.outlet_duty, 0.0, 1.0, lo_open=True, hi_open=True)
-        if kind == "table":
-            t, dp = self.outlet_table_time_s, self.outlet_table_pressure_pa
-            if t is None or dp is None:
-                raise ParameterError("outlet_table_time_s" if t is None else
-                                     "outlet_table_pressure_pa", None,
-                                     "a list of numbers (outlet_forcing = 'table' needs "
-                                     "outlet_table_time_s and outlet_table_pressure_pa)")
-            t = _as_float_tuple("outlet_table_time_s", t)
-            dp = _as_float_tuple("outlet_table_pressure_pa", dp, lo=-0.5 * self.p0_pa)
-            if len(t) != len(dp) or len(t) < 2:
-                raise ParameterError("outlet_table_pressure_pa", list(dp),
-                                     f"as many points as outlet_table_time_s ({len(t)}), at "
-                                     "least 2")
-            if t[0] != 0.0 or any(b <= a for a, b in zip(t, t[1:])):
-                raise ParameterError("outlet_table_time_s", list(t),
-                                     "times increasing strictly from 0 s")
-            if max(abs(x) for x in dp) > 0.5 * self.p0_pa:
-                raise ParameterError("outlet_table_pressure_pa", list(dp),
-                                     f"values within ±{0.5 * self.p0_pa:.6g} Pa")
-            if self.outlet_period_s is not None and self.outlet_period_s < t[-1]:
-                raise ParameterError("outlet_period_s", self.outlet_period_s,
-                                     f"at least the table's last time {t[-1]:.6g} s")
-            object.__setattr__(self, "outlet_table_time_s", t)
-            object.__setattr__(self, "outlet_table_pressure_pa", dp)
+        values = {k: getattr(self, k) for k in ("outlet_forcing", "outlet_offset_pa",
+                                                *FORCING_KEYS)}
+        table = validate_outlet_forcing(values, defaults, self.p0_pa)
+        if self.outlet_forcing != "none":
+            if self.bottom_boundary != "open":
+                raise ParameterError("outlet_forcing", self.outlet_forcing,
+                                     "'none' unless bottom_boundary = 'open' (the forcing is "
+                                     "the open outlet's pressure)")
+            if self.column_bottom != "aperture":
+                raise ParameterError("outlet_forcing", self.outlet_forcing,
+                                     "'none' unless column_bottom = 'aperture' (the forcing "
+                                     "must reach the constriction)")
+        if table is not None:
+            object.__setattr__(self, "outlet_table_time_s", table[0])
+            object.__setattr__(self, "outlet_table_pressure_pa", table[1])
+            values.update(outlet_table_time_s=table[0], outlet_table_pressure_pa=table[1])
+        # the kernel's arguments, built once (not a field: equality and the mapping ignore it)
+        object.__setattr__(self, "_forcing_args", forcing_arguments(values))
 
     # -- derived -----------------------------------------------------------------------------
     @property
@@ -308,22 +258,8 @@ class AirParams:
         return self.p0_pa if self.bottom_pressure_pa is None else float(self.bottom_pressure_pa)
 
     def outlet_pressure_offset_pa(self, time_since_opening_s: float) -> float:
-        """δp(t) of the outlet forcing, Pa (module docstring); 0 before the opening (t < 0)."""
-        t = float(time_since_opening_s)
-        kind = self.outlet_forcing
-        if kind == "none" or t < 0.0:
-            return 0.0
-        if kind == "table":
-            times = self.outlet_table_time_s
-            if self.outlet_period_s is not None:
-                t = math.fmod(t, self.outlet_period_s)
-            return self.outlet_offset_pa + float(np.interp(t, times, self.outlet_table_pressure_pa))
-        frac = math.fmod(t / self.outlet_period_s + self.outlet_phase, 1.0)
-        if kind == "square":
-            wave = 1.0 if frac < self.outlet_duty else -1.0
-        else:
-            wave = math.sin(2.0 * math.pi * frac)
-        return self.outlet_offset_pa + self.outlet_amplitude_pa * wave
+        """δp(t) of the outlet forcing, Pa (continuum/forcing.py); 0 before the opening."""
+        return outlet_pressure_offset(float(time_since_opening_s), *self._forcing_args)
 
     @classmethod
     def from_mapping(cls, mapping: Mapping[str, Any]) -> "AirParams":

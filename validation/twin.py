@@ -74,7 +74,8 @@ from typing import Mapping
 import numpy as np
 
 from continuum import relations as rel
-from continuum.tube import OUTLET_FORCINGS, TubeParams, run_tube
+from continuum.forcing import OUTLET_FORCINGS
+from continuum.tube import TubeParams, run_tube
 from continuum.validate import ParameterError, load_toml, require_range
 
 from .closure import resample_uniform

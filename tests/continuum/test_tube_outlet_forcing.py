@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 from continuum import relations as rel
-from continuum.tube import TubeParams, outlet_pressure_offset, run_tube
+from continuum.forcing import outlet_pressure_offset
+from continuum.tube import TubeParams, run_tube
 from continuum.validate import ParameterError
 
 
