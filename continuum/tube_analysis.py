@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 
 from continuum import relations as rel
-from continuum.fronts import first_above
+from continuum.fronts import first_above, fit_front
 from continuum.tube import TubeResult
 
 __all__ = ["analyse_tube", "PROBE_HEIGHTS_M", "C_PROBE_HEIGHT_M"]
@@ -111,7 +111,8 @@ def analyse_tube(result: TubeResult, transient_s: float | None = None,
     reached = np.nonzero(np.isfinite(ztop) & (ztop <= 0.1 * L))[0]
     if reached.size:
         ok &= np.arange(t.size) <= reached[0]
-    first_speed = float(np.polyfit(t[ok], ztop[ok], 1)[0]) if ok.sum() >= 3 else float("nan")
+    fit = fit_front(ztop[ok], t[ok], robust=False) if ok.sum() >= 3 else None
+    first_speed = fit.velocity_m_s if fit is not None else float("nan")
     t_first_end = t[reached[0]] if reached.size else t[-1]
     first_mask = t <= t_first_end + 0.05
     probe_idx = [int(np.clip(np.searchsorted(z, h), 0, z.size - 1)) for h in probe_heights_m]

@@ -46,7 +46,7 @@ from pathlib import Path
 
 import numpy as np
 
-from continuum.fronts import first_above
+from continuum.fronts import arrival_times, fit_front
 from continuum.relations import (GAMMA_AIR, P0_PA, carman_kozeny_permeability,
                                  isentropic_slope_consistent, isentropic_slope_paper,
                                  mixture_sound_speed, pressure_diffusivity)
@@ -303,52 +303,26 @@ def expected_mode_diffusivity(c_profile, length_m, h_m, p_pa=P0_PA, gamma=GAMMA_
     return d_eff, float(pressure_diffusivity(carman_kozeny_permeability(c_bar), c_bar, p_pa, gamma))
 
 
-def _line_rss(x, y, basis):
-    coef, *_ = np.linalg.lstsq(basis, y, rcond=None)
-    return float(np.sum((basis @ coef - y) ** 2)), coef
-
-
 def front_arrival_regimes(depth_m, arrival_s, min_points=4):
-    """Arrival time against depth: one straight line, or two joined at a break (BIC).
-
-    Why two: a decompaction front in a wall-supported column is screened (Janssen): its
-    amplitude decays with height (on the 20 mm verify bed by ≈ 2× every 1.5 mm), so above a
-    few screening lengths the displacement at the front is below the detection threshold and
-    the threshold is crossed only later, by the slow growth of the screened response. The
-    arrival curve then bends: a steep branch next to the outlet (the front) and a slow branch
-    above (not a front speed). The model t = a + b d + g max(0, d_b − d) (continuous at the
-    break depth d_b, scanned over the depths with ≥ ``min_points`` on each side) is chosen
-    over the single line t = a + b d when its Bayesian information criterion is lower
-    (n ln(RSS/n) + k ln n, k = 3 + 1 for the break against 2).
+    """Arrival time against depth: one straight line, or two joined at a break (BIC), by
+    :func:`continuum.fronts.fit_front` (least squares, ``two_branches``; its module docstring
+    gives the model and why a screened front bends the arrival curve).
 
     Returns a dict: ``front_m_s`` (speed of the branch next to the outlet, upward positive),
     ``single_line_m_s``, ``two_regimes`` (bool), and with two regimes ``break_depth_m`` and
     ``upper_branch_m_s``.
     """
-    d = np.asarray(depth_m, float)
-    t = np.asarray(arrival_s, float)
-    n = d.size
-    rss1, c1 = _line_rss(d, t, np.column_stack([np.ones(n), d]))
-    out = {"single_line_m_s": float(-1.0 / c1[1]) if c1[1] else float("nan"),
-           "two_regimes": False, "n_points": int(n)}
-    out["front_m_s"] = out["single_line_m_s"]
-    if n < 2 * min_points:
-        return out
-    ds = np.sort(d)
-    best = None
-    for k in range(min_points, n - min_points + 1):
-        d_break = 0.5 * (ds[k - 1] + ds[k])
-        rss, c = _line_rss(d, t, np.column_stack([np.ones(n), d, np.maximum(0.0, d_break - d)]))
-        if best is None or rss < best[0]:
-            best = (rss, d_break, c)
-    tiny = 1e-30          # an exact fit (synthetic data) must not take log(0)
-    bic1 = n * math.log(max(rss1, tiny) / n) + 2 * math.log(n)
-    bic2 = n * math.log(max(best[0], tiny) / n) + 4 * math.log(n)
-    rss2, d_break, c = best
-    if bic2 < bic1 and c[1] < 0:
-        out.update(two_regimes=True, break_depth_m=float(d_break), front_m_s=float(-1.0 / c[1]),
-                   upper_branch_m_s=float(-1.0 / (c[1] - c[2])) if c[1] != c[2] else float("inf"),
-                   bic_single=bic1, bic_two=bic2)
+    fit = fit_front(depth_m, arrival_s, robust=False, two_branches=True, min_points=min_points)
+    n = int(np.isfinite(np.asarray(arrival_s, float)).sum())
+    if fit is None:
+        return {"single_line_m_s": float("nan"), "two_regimes": False, "n_points": n,
+                "front_m_s": float("nan")}
+    # depth is SPEC's z (down from the top): the upward speed is −w
+    out = {"single_line_m_s": -fit.single_line_velocity_m_s, "two_regimes": fit.two_branches,
+           "n_points": n, "front_m_s": -fit.velocity_m_s}
+    if fit.two_branches:
+        out.update(break_depth_m=fit.break_z_m, upper_branch_m_s=-fit.upper_velocity_m_s,
+                   bic_single=fit.bic_single, bic_two=fit.bic_two)
     return out
 
 
@@ -381,8 +355,7 @@ def front_speed_from_displacements(times_s, disp_m, depth_m, open_time_s, fit_ra
     after = d[i_open:] - base
 
     def arrivals(level):
-        first = first_above(after, level, axis=0)
-        return np.where(first >= 0, t[i_open + np.maximum(first, 0)], np.nan)
+        return arrival_times(t[i_open:], after, level)
 
     def fit(arrival):
         sel = in_range & np.isfinite(arrival)

@@ -20,7 +20,7 @@ falling below a tenth of what the flow reached.
 
 A square-wave forcing also says when each cycle can begin: :func:`forced_cycle_table` takes
 one cycle per forcing period, from one suction onset to the next, and in it each bed bin's
-start (the first sample at or above that threshold) and stop (the first sample below it, for
+start (the first sample above that threshold) and stop (the first sample at or below it, for
 ``persistence`` samples, after the injection began). Why: the k-th start of every bin is
 cycle k only if no bin twitches; in a forced run the rebound after each stop and the creep
 under injection give some bins extra episodes, which shifts their cycle count. Within a
@@ -32,6 +32,8 @@ import dataclasses
 import math
 
 import numpy as np
+
+from continuum.fronts import arrival_times, fit_front
 
 from .fronts import FrontAnalysis, FrontRule
 
@@ -114,8 +116,6 @@ def forced_cycle_table(fields, fronts: FrontAnalysis, persistence: int = 5) -> l
     """One :class:`CycleRow` per period of a square-wave forcing (module docstring); falls
     back to :func:`cycle_table` for any other run. ``fronts`` gives the bed bins and the
     threshold rule's flowing amplitude."""
-    from .fronts import fit_front
-
     try:
         params = fields.summary["air"]["params"]
     except (KeyError, TypeError):
@@ -145,15 +145,11 @@ def forced_cycle_table(fields, fronts: FrontAnalysis, persistence: int = 5) -> l
         t1 = onsets[k + 1] if k + 1 < len(onsets) else t[-1]
         injection = t0 + (1.0 - duty) * period
         window = np.flatnonzero((t >= t0) & (t < t1))
-        start = np.full(bins.size, np.nan)
         stop = np.full(bins.size, np.nan)
-        for j in range(bins.size):
+        start = arrival_times(t[window], smooth[window], theta)
+        for j in np.flatnonzero(np.isfinite(start)):
             sig = smooth[window, j]
-            on = np.flatnonzero(sig >= theta)
-            if on.size == 0:
-                continue
-            start[j] = t[window[on[0]]]
-            below = (sig < theta) & (t[window] >= max(injection, start[j]))
+            below = (sig <= theta) & (t[window] >= max(injection, start[j]))
             run = np.convolve(below, np.ones(persistence), mode="valid") >= persistence
             hit = np.flatnonzero(run)
             if hit.size:
@@ -165,8 +161,9 @@ def forced_cycle_table(fields, fronts: FrontAnalysis, persistence: int = 5) -> l
         depth, tf = z[both], tf[both]
         q = max(1, depth.size // 4)
         dt = float(np.median(np.diff(t)))
-        on_fit = fit_front("decompaction", k, z, start, 0.5 * fronts.rule.smoothing_samples * dt)
-        off_fit = fit_front("blockage", k, z, stop, 0.5 * fronts.rule.smoothing_samples * dt)
+        resolution = 0.5 * fronts.rule.smoothing_samples * dt
+        on_fit = fit_front(z, start, time_resolution_s=resolution, kind="decompaction", cycle=k)
+        off_fit = fit_front(z, stop, time_resolution_s=resolution, kind="blockage", cycle=k)
         nan_ci = (math.nan, math.nan)
         rows.append(CycleRow(
             cycle=k, start_s=float(np.nanmin(start)), period_s=math.nan, depth_m=depth,

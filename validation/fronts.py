@@ -24,8 +24,8 @@ The threshold sits just above the noise floor on purpose: a front is the *first*
 *last* (blockage) motion of a bin, and behind a decompaction front the flow keeps growing, so a
 threshold high on the profile would track a contour of the growing flow, moving at another
 speed, instead of the front. A bin **starts
-flowing** at the first sample where the smoothed signal is ≥ θ for ``persistence_samples``
-consecutive samples, and **stops** at the first later sample where it is < θ for as many
+flowing** at the first sample where the smoothed signal is > θ for ``persistence_samples``
+consecutive samples, and **stops** at the first later sample where it is ≤ θ for as many
 samples; the crossing time is linearly interpolated between the bracketing samples. The k-th
 start (stop) of every bin belongs to cycle k; a cycle counts only if at least
 ``min_bin_fraction`` (default 0.5) of the analysed bins take part in it.
@@ -34,7 +34,8 @@ Front speeds
 ------------
 For each cycle the crossing times t_j at bin heights z_j are fitted by the Theil–Sen
 estimator z = z₀ + w t (robust to outlying bins, median of pairwise slopes) with its 95 %
-confidence interval (scipy.stats.theilslopes, Kendall-τ based). Fronts run up, so w < 0 and
+confidence interval (scipy.stats.theilslopes, Kendall-τ based; :func:`continuum.fronts.fit_front`,
+where the crossing scan :func:`continuum.fronts.crossings` lives too). Fronts run up, so w < 0 and
 the reported speed is |w|. A centred moving average of n samples turns a jump into a ramp
 of n Δt, and a fixed threshold crosses it earlier where the jump is larger, so a crossing can
 drift from the front by up to n Δt/2 along the section: the interval is widened on both sides
@@ -64,9 +65,9 @@ import dataclasses
 import math
 
 import numpy as np
-from numba import njit
-from scipy import ndimage, stats
+from scipy import ndimage
 
+from continuum.fronts import FrontFit, clean_episodes, crossing_time, crossings, fit_front
 from continuum.validate import ParameterError, require_choice, require_range
 
 from .fields import Fields
@@ -109,45 +110,6 @@ class FrontRule:
         require_range("min_stop_s", self.min_stop_s, 0.0, None)
         require_range("min_flow_s", self.min_flow_s, 0.0, None)
         require_range("ramp_fraction", self.ramp_fraction, 0.0, 1.0, lo_open=True, hi_open=True)
-
-
-@dataclasses.dataclass(frozen=True)
-class FrontFit:
-    """A front's crossing times per bin and its robust line fit z = z₀ + w t."""
-
-    kind: str                       # "decompaction" or "blockage"
-    cycle: int
-    z_m: np.ndarray                 # heights of the bins the front crossed
-    time_s: np.ndarray              # crossing times there
-    velocity_m_s: float             # w = dz/dt (SPEC axis: negative = upward)
-    velocity_ci_m_s: tuple          # 95 % interval of w
-    intercept_m: float
-    residual_rms_m: float
-    systematic_m_s: float = 0.0     # bound on the smoothing/threshold drift (added to the CI)
-
-    @property
-    def speed_m_s(self) -> float:
-        """|w|, m/s."""
-        return abs(self.velocity_m_s)
-
-    @property
-    def speed_ci_m_s(self) -> tuple:
-        """95 % interval of |w|, m/s (ordered low, high), widened by ``systematic_m_s``."""
-        lo, hi = sorted(abs(x) for x in self.velocity_ci_m_s)
-        if self.velocity_ci_m_s[0] < 0.0 < self.velocity_ci_m_s[1]:
-            lo = 0.0
-        return (max(0.0, lo - self.systematic_m_s), hi + self.systematic_m_s)
-
-    @property
-    def n_bins(self) -> int:
-        return int(self.z_m.size)
-
-    def as_dict(self) -> dict:
-        return {"kind": self.kind, "cycle": self.cycle, "speed_m_s": self.speed_m_s,
-                "speed_ci_m_s": list(self.speed_ci_m_s), "velocity_m_s": self.velocity_m_s,
-                "n_bins": self.n_bins, "residual_rms_m": self.residual_rms_m,
-                "systematic_m_s": self.systematic_m_s,
-                "direction": "up" if self.velocity_m_s < 0 else "down"}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -201,80 +163,6 @@ def robust_sigma(x, axis=0) -> np.ndarray:
     x = np.asarray(x, dtype=float)
     med = np.median(x, axis=axis, keepdims=True)
     return 1.4826 * np.median(np.abs(x - med), axis=axis)
-
-
-@njit(cache=True)
-def _scan_events(signal, threshold, start, persist, max_events):
-    """Start/stop sample indices of flow episodes per bin.
-
-    signal (nt, nb) smoothed flow signal; threshold (nb,); start: first sample to scan.
-    Returns on_idx, off_idx (nb, max_events) int64, −1 where absent; an index k means the
-    crossing lies between samples k−1 and k.
-    """
-    nt, nb = signal.shape
-    on_idx = -np.ones((nb, max_events), dtype=np.int64)
-    off_idx = -np.ones((nb, max_events), dtype=np.int64)
-    for j in range(nb):
-        th = threshold[j]
-        k = max(start, 1)
-        flowing = False
-        ev = 0
-        while k < nt and ev < max_events:
-            above = signal[k, j] >= th
-            if above != flowing:
-                # candidate crossing: require persistence
-                ok = True
-                stop = min(nt, k + persist)
-                for m in range(k, stop):
-                    if (signal[m, j] >= th) != above:
-                        ok = False
-                        break
-                if ok:
-                    if above:
-                        on_idx[j, ev] = k
-                    else:
-                        off_idx[j, ev] = k
-                        ev += 1
-                    flowing = above
-            k += 1
-    return on_idx, off_idx
-
-
-def _clean_events(on_idx, off_idx, min_stop: int, min_flow: int):
-    """Merge pauses shorter than ``min_stop`` samples into the flow around them, then drop
-    flow episodes shorter than ``min_flow`` samples (a bin's events in order, −1 = none).
-
-    Why: a bin that has just started to flow can pause for a fraction of a millisecond (the
-    elastic rebound behind a decompaction front in DEM), and a blocked bin can twitch after
-    the blockage front (its rebound); neither is a cycle of the flow. Loops over bins × events
-    (tens), not samples.
-    """
-    nb, ne = on_idx.shape
-    on_out = -np.ones_like(on_idx)
-    off_out = -np.ones_like(off_idx)
-    for j in range(nb):
-        episodes = []
-        for e in range(ne):
-            if on_idx[j, e] < 0:
-                break
-            k_on, k_off = int(on_idx[j, e]), int(off_idx[j, e])
-            if episodes and episodes[-1][1] >= 0 and k_on - episodes[-1][1] < min_stop:
-                episodes[-1][1] = k_off              # pause too short: one episode
-            else:
-                episodes.append([k_on, k_off])
-        kept = [ep for ep in episodes if ep[1] < 0 or ep[1] - ep[0] >= min_flow]
-        for e, (k_on, k_off) in enumerate(kept):
-            on_out[j, e], off_out[j, e] = k_on, k_off
-    return on_out, off_out
-
-
-def _crossing_time(t, s, k, th):
-    """Linear interpolation of the θ crossing between samples k−1 and k."""
-    s0, s1 = s[k - 1], s[k]
-    if s1 == s0:
-        return float(t[k])
-    frac = np.clip((th - s0) / (s1 - s0), 0.0, 1.0)
-    return float(t[k - 1] + frac * (t[k] - t[k - 1]))
 
 
 def flow_signal(fields: Fields, signal: str) -> np.ndarray:
@@ -350,10 +238,9 @@ def flow_events(fields: Fields, rule: FrontRule = FrontRule(), max_events: int =
     if not np.all(threshold > 0.0):
         threshold = np.where(threshold > 0.0, threshold, np.finfo(float).tiny)
     start = int(np.argmax(after)) if after.any() else fields.nt
-    on_idx, off_idx = _scan_events(np.ascontiguousarray(smooth), threshold, start,
-                                   rule.persistence_samples, max_events)
+    on_idx, off_idx = crossings(smooth, threshold, start, rule.persistence_samples, max_events)
     dt = fields.sample_interval_s
-    on_idx, off_idx = _clean_events(on_idx, off_idx, int(math.ceil(rule.min_stop_s / dt)),
+    on_idx, off_idx = clean_episodes(on_idx, off_idx, int(math.ceil(rule.min_stop_s / dt)),
                                     int(math.ceil(rule.min_flow_s / dt)))
     t = fields.time_s
     on_t = np.full(on_idx.shape, np.nan)
@@ -364,36 +251,14 @@ def flow_events(fields: Fields, rule: FrontRule = FrontRule(), max_events: int =
             k_on, k_off = on_idx[jb, ev], off_idx[jb, ev]
             if k_on < 0:
                 break
-            on_t[jb, ev] = _crossing_time(t, smooth[:, jb], k_on, threshold[jb])
+            on_t[jb, ev] = crossing_time(t, smooth[:, jb], k_on, threshold[jb])
             stop = k_off if k_off >= 0 else fields.nt
             flowing[k_on:stop, j] = True
             if k_off >= 0:
-                off_t[jb, ev] = _crossing_time(t, smooth[:, jb], k_off, threshold[jb])
+                off_t[jb, ev] = crossing_time(t, smooth[:, jb], k_off, threshold[jb])
     return {"bins": bins, "threshold": threshold, "sigma": sigma, "on_time_s": on_t,
             "off_time_s": off_t, "on_idx": on_idx, "off_idx": off_idx, "flowing": flowing,
             "smooth": smooth}
-
-
-def fit_front(kind: str, cycle: int, z, t, time_resolution_s: float = 0.0) -> FrontFit | None:
-    """Theil–Sen fit z = z₀ + w t with its 95 % interval; None with fewer than 3 points.
-
-    ``time_resolution_s`` δt bounds how far a crossing can drift from the front when the
-    front's amplitude changes along the section (half the smoothing window): over a transit
-    T = span(z)/|w| that biases |w| by up to |w| δt / T, which is kept in ``systematic_m_s``
-    and added to both ends of the interval.
-    """
-    ok = np.isfinite(t)
-    z, t = np.asarray(z)[ok], np.asarray(t)[ok]
-    if z.size < 3 or np.ptp(t) == 0.0:
-        return None
-    slope, intercept, lo, hi = stats.theilslopes(z, t, alpha=0.95)
-    resid = z - (intercept + slope * t)
-    span = float(np.ptp(z))
-    sys_err = slope * slope * time_resolution_s / span if span > 0 else 0.0
-    return FrontFit(kind=kind, cycle=cycle, z_m=z, time_s=t, velocity_m_s=float(slope),
-                    velocity_ci_m_s=(float(lo), float(hi)), intercept_m=float(intercept),
-                    residual_rms_m=float(np.sqrt(np.mean(resid ** 2))),
-                    systematic_m_s=float(abs(sys_err)))
 
 
 def _ramp_start(smooth_v, k_on: int, k_off: int, fraction: float) -> int:
@@ -472,12 +337,12 @@ def detect_fronts(fields: Fields, rule: FrontRule = FrontRule(), seed: int = 0) 
         on = ev["on_time_s"][:, cyc]
         if np.isfinite(on).sum() < need:
             break
-        fit = fit_front("decompaction", cyc, z, on, resolution)
+        fit = fit_front(z, on, time_resolution_s=resolution, kind="decompaction", cycle=cyc)
         if fit is not None:
             decomp.append(fit)
         off = ev["off_time_s"][:, cyc]
         if np.isfinite(off).sum() >= need:
-            fit = fit_front("blockage", cyc, z, off, resolution)
+            fit = fit_front(z, off, time_resolution_s=resolution, kind="blockage", cycle=cyc)
             if fit is not None:
                 block.append(fit)
                 m = _mass_balance(fields, bins, ev["off_idx"], ev["on_idx"], ev["smooth"], rule,

@@ -1,7 +1,9 @@
-"""The shared front-arrival primitive: first sample strictly above a threshold, −1 if none."""
+"""Front detection and front-speed fitting (continuum/fronts.py): the crossing rule, the
+episode scan, arrival times, and the one line fit."""
 import numpy as np
+import pytest
 
-from continuum.fronts import first_above
+from continuum.fronts import arrival_times, crossings, first_above, fit_front
 
 
 def test_first_above_matches_a_scan_along_either_axis():
@@ -20,3 +22,38 @@ def test_first_above_matches_a_scan_along_either_axis():
 def test_first_above_per_column_thresholds():
     s = np.array([[0.0, 0.0], [1.0, 1.0], [3.0, 3.0]])
     assert first_above(s, np.array([0.5, 2.0])).tolist() == [1, 2]
+
+
+def test_the_episode_scan_starts_where_first_above_does():
+    """With persistence 1, the first start of :func:`crossings` is :func:`first_above`'s sample
+    (from sample 1 on: a crossing lies between two samples), and arrival_times is its time."""
+    rng = np.random.default_rng(5)
+    s = rng.normal(size=(60, 9))
+    s[0] = -10.0
+    s[:, 3] = -5.0                                   # never crosses
+    on, off = crossings(s, np.full(9, 1.2), 1, 1, 4)
+    first = first_above(s, 1.2, axis=0)
+    assert on[:, 0].tolist() == first.tolist()
+    t = np.linspace(0.0, 1.0, 60)
+    arrival = arrival_times(t, s, 1.2)
+    assert np.isnan(arrival[3])
+    assert np.allclose(arrival[first >= 0], t[first[first >= 0]])
+    # persistence: a one-sample spike is not a start
+    spike = np.zeros((20, 1))
+    spike[5] = 2.0
+    spike[10:] = 2.0
+    on, _ = crossings(spike, np.array([1.0]), 1, 3, 2)
+    assert on[0, 0] == 10
+
+
+def test_one_front_fit_robust_or_least_squares():
+    z = np.linspace(0.0, 0.02, 21)
+    t = (0.02 - z) / 8.0                             # running up at 8 m/s: w = dz/dt = −8
+    for robust in (True, False):
+        fit = fit_front(z, t, robust=robust)
+        assert fit.velocity_m_s == pytest.approx(-8.0, rel=1e-9)
+        assert fit.speed_m_s == pytest.approx(8.0, rel=1e-9)
+        assert not fit.two_branches
+    assert fit_front(z[:2], t[:2]) is None
+    lo, hi = fit_front(z, t + np.random.default_rng(0).normal(0, 1e-5, z.size)).speed_ci_m_s
+    assert lo < 8.0 < hi
