@@ -33,7 +33,7 @@ def main(argv=None) -> int:
 
     from validation.closure import extract_closure, j_stability
     from validation.continuum_fit import compare_with_continuum
-    from validation.fields import load_fields, save_fields
+    from continuum.fields import load_fields, save_fields
     from validation.fronts import detect_fronts
     from validation.report import RunAnalysis, write_report
     from validation.synthetic import SyntheticParams, synthetic_fields

@@ -46,6 +46,7 @@ from pathlib import Path
 
 import numpy as np
 
+from continuum.fields import load_fields
 from continuum.fronts import arrival_times, fit_front
 from continuum.relations import (GAMMA_AIR, P0_PA, carman_kozeny_permeability,
                                  isentropic_slope_consistent, isentropic_slope_paper,
@@ -378,25 +379,26 @@ def front_speed_from_displacements(times_s, disp_m, depth_m, open_time_s, fit_ra
     return float(regimes["front_m_s"]), detail
 
 
-def isentropic_samples(fields_path, window_s, depth_range=(0.15, 0.85)):
+def isentropic_samples(run_dir, window_s, depth_range=(0.15, 0.85)):
     """(δc, δp, c̄): changes from the state at opening over (bin, t) in the first ``window_s``
     after opening, for the bins whose centres lie in ``depth_range`` (fractions of the
-    column), and the mean c of those bins at opening."""
-    f = np.load(fields_path)
-    t, c, p = f["time_s"], f["particle_fraction"], f["pressure_pa"]
-    t_open = float(f["outlet_open_time_s"])
+    column), and the mean c of those bins at opening. ``run_dir``: a run directory or its
+    ``fields.npz`` (read by :func:`continuum.fields.load_fields`)."""
+    f = load_fields(run_dir)
+    t, c, p = f.time_s, f.particle_fraction, f.pressure_pa
+    t_open = float(f.outlet_open_time_s)
     i0 = int(np.searchsorted(t, t_open - 1e-12))
     sel = (t >= t_open) & (t <= t_open + window_s)
-    z, length = f["z_m"], float(f["section_length_m"])
+    z, length = f.z_m, float(f.section_length_m)
     inner = (z >= depth_range[0] * length) & (z <= depth_range[1] * length)
     dc = (c[sel][:, inner] - c[i0, inner]).ravel()
     dp = (p[sel][:, inner] - p[i0, inner]).ravel()
     return dc, dp, float(np.mean(c[i0, inner]))
 
 
-def isentropic_slope_from_fields(fields_path, window_s, depth_range=(0.15, 0.85)):
+def isentropic_slope_from_fields(run_dir, window_s, depth_range=(0.15, 0.85)):
     """δp/δc regression (through the origin) over the :func:`isentropic_samples`."""
-    dc, dp, c_bar = isentropic_samples(fields_path, window_s, depth_range)
+    dc, dp, c_bar = isentropic_samples(run_dir, window_s, depth_range)
     slope = float(np.dot(dc, dp) / np.dot(dc, dc))
     corr = float(np.corrcoef(dc, dp)[0, 1])
     return slope, c_bar, {"n_points": int(dc.size), "correlation": corr,
@@ -548,7 +550,7 @@ def run_verify(quick=True, out_dir=None, cache_dir=None):
     # bins: the same depth range as the front fit (away from the loose top and the cone)
     arr = np.asarray(details["air_p0"].get("arrival_s", [np.nan]), dtype=float)
     window = float(np.nanmax(arr)) if np.any(np.isfinite(arr)) else sizes["flow_s"]
-    slope, c_bar, sdet = isentropic_slope_from_fields(out_dir / "air_p0" / "fields.npz", window,
+    slope, c_bar, sdet = isentropic_slope_from_fields(out_dir / "air_p0", window,
                                                       depth_range=(0.15, 0.85))
     sdet["window_s"] = window
     slope_exp = float(isentropic_slope_consistent(c_bar, P0_PA))
@@ -574,7 +576,7 @@ def run_verify(quick=True, out_dir=None, cache_dir=None):
                             runs["air_p0"]["front"]["depth_m"], speeds,
                             {k: details[k]["regimes"]["break_depth_m"] for k in details
                              if details[k].get("regimes", {}).get("two_regimes")})
-        dc, dp, _ = isentropic_samples(out_dir / "air_p0" / "fields.npz", window)
+        dc, dp, _ = isentropic_samples(out_dir / "air_p0", window)
         plot_isentropic(out_dir / "isentropic.png", dc, dp, slope_exp, sdet["paper_slope_pa"])
     except Exception as err:  # a figure must never hide the checks' numbers
         print(f"granpipe verify: plotting failed: {err}", file=sys.stderr)

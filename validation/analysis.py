@@ -9,10 +9,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from continuum.fields import Fields, load_fields
 from continuum.validate import ParameterError
 
 from .closure import ClosureResult, ClosureSettings, extract_closure, resample_uniform
-from .fields import Fields, load_fields
 from .fronts import FrontAnalysis, FrontRule, detect_fronts
 
 __all__ = ["FrontsAndClosure", "fronts_and_closure"]
@@ -36,7 +36,7 @@ def fronts_and_closure(source, closure_settings: ClosureSettings = ClosureSettin
 
     Parameters
     ----------
-    source : run directory, ``fields.npz`` path or :class:`validation.fields.Fields`
+    source : run directory, ``fields.npz`` path or :class:`continuum.fields.Fields`
     closure_settings, front_rule : the analysis settings (defaults: the paper's procedure)
     progress : callable(str) or None
         Told the name of each step as it starts.

@@ -94,7 +94,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"granpipe: error: {err.strerror or _one_line(err)}{where}", file=sys.stderr)
         return 1
     except ValueError as err:
-        from validation.fields import FieldsError   # numpy-heavy: only on this path
+        from continuum.fields import FieldsError   # numpy-heavy: only on this path
         if isinstance(err, FieldsError):
             print(f"granpipe: error: {_one_line(err)}", file=sys.stderr)
             return 2

@@ -154,10 +154,10 @@ import numpy as np
 from numba import njit
 from scipy import signal as sp_signal
 
+from continuum.fields import Fields
 from continuum.relations import GRAVITY_M_S2
 from continuum.validate import ParameterError, require_choice, require_range
 
-from .fields import Fields
 from .fronts import FrontAnalysis, FrontRule, detect_fronts
 
 __all__ = ["ClosureSettings", "ClosureResult", "extract_closure", "isotonic_regression",

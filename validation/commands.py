@@ -34,7 +34,7 @@ def _report(args) -> int:
         from .batch_report import write_batch_report
         print(write_batch_report(args.run_dir, out=args.out))
         return 0
-    from .fields import FieldsError
+    from continuum.fields import FieldsError
     from .report import write_report
     try:
         html_path, md_path = write_report(args.run_dir, out=args.out,
@@ -110,7 +110,7 @@ def _closure(args) -> int:
     from continuum.validate import ParameterError
     from .analysis import fronts_and_closure
     from .closure import ClosureSettings
-    from .fields import FieldsError
+    from continuum.fields import FieldsError
     try:
         settings = ClosureSettings(window_samples=args.window)   # before reading anything
     except ParameterError as err:

@@ -28,11 +28,11 @@ import math
 import numpy as np
 from scipy import stats
 
+from continuum.fields import Fields
 from continuum.relations import (GRAIN_DIAMETER_M, TUBE_LENGTH_M, permeability_m2,
                                  mixture_sound_speed, pressure_diffusivity, regime_number)
 
 from .closure import ClosureResult
-from .fields import Fields
 from .fronts import FrontAnalysis
 
 __all__ = ["ContinuumComparison", "compare_with_continuum", "dem_permeability",

@@ -23,9 +23,8 @@ import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.ticker import MaxNLocator
 
+from continuum.fields import Fields
 from continuum.relations import GAMMA_AIR, isentropic_slope_consistent, isentropic_slope_paper
-
-from .fields import Fields
 
 __all__ = ["spacetime_figure", "pressure_traces_figure", "loop_figure", "closure_figure",
            "fronts_figure", "stability_figure", "continuum_figure", "probe_pressure",

@@ -67,10 +67,9 @@ import math
 import numpy as np
 from scipy import ndimage
 
+from continuum.fields import Fields
 from continuum.fronts import FrontFit, clean_episodes, crossing_time, crossings, fit_front
 from continuum.validate import ParameterError, require_choice, require_range
-
-from .fields import Fields
 
 __all__ = ["bed_bins", "FrontRule", "FrontFit", "MassBalance", "FrontAnalysis", "detect_fronts",
            "flow_events", "robust_sigma", "fit_front"]

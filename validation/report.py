@@ -24,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+from continuum.fields import Fields, load_fields
 from continuum.files import atomic_write_text
 from continuum.html import REPORT_CSS as _CSS
 from continuum.html import html_table as _table
@@ -33,7 +34,6 @@ from .analysis import fronts_and_closure
 from .closure import ClosureResult, ClosureSettings, j_stability
 from .continuum_fit import ContinuumComparison, compare_with_continuum
 from .cycles import cycle_rule, forced_cycle_table, forcing_period_s
-from .fields import Fields, load_fields
 from .fronts import FrontAnalysis, FrontRule, detect_fronts
 from . import diagrams
 

@@ -47,10 +47,9 @@ import dataclasses
 
 import numpy as np
 
+from continuum.fields import Fields
 from continuum.relations import GRAIN_DENSITY_KG_M3, GRAVITY_M_S2, P0_PA, TUBE_RADIUS_M
 from continuum.validate import require_positive, require_range
-
-from .fields import Fields
 
 __all__ = ["SyntheticParams", "synthetic_fields", "synthetic_truth", "exact_acceleration"]
 
@@ -223,7 +222,7 @@ def _noise(rng, shape, sigma, corr_samples):
 
 
 def synthetic_fields(params: SyntheticParams | None = None, **overrides) -> Fields:
-    """Build a :class:`~validation.fields.Fields` from the exact construction plus noise.
+    """Build a :class:`~continuum.fields.Fields` from the exact construction plus noise.
 
     Parameters
     ----------

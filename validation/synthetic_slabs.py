@@ -366,7 +366,7 @@ def binned_fields(slabs: Slabs, bin_width_m: float = 0.5e-3):
     integrated down from p₀ at the top. This is what a binned run file would hold for the
     same motion, so the pooled Eulerian regression can be run on the same data.
     """
-    from .fields import Fields
+    from continuum.fields import Fields
     L = slabs.section_length_m
     nz = int(round(L / bin_width_m))
     edges = np.linspace(0.0, L, nz + 1)

@@ -1,4 +1,5 @@
-"""The decompaction-front fit of `granpipe verify` (coupling/verify.py), on synthetic arrivals.
+"""The decompaction-front fit of `granpipe verify` (coupling/verify.py), on synthetic arrivals;
+and check 4's samples, read through the one fields reader.
 
 A straight arrival line must stay one line (no break is invented from noise), and a bent one
 (a front near the outlet, the slow growth of a screened column above it) must be split at its
@@ -50,3 +51,23 @@ def test_a_travelling_front_is_timed_from_the_displacements():
     reg = detail["regimes"]
     if reg["two_regimes"]:     # the 5 µs sampling steps the arrivals; no real bend may appear
         assert reg["upper_branch_m_s"] == pytest.approx(reg["front_m_s"], rel=0.1)
+
+
+def test_isentropic_samples_read_the_run_through_load_fields(tmp_path):
+    """check 4's samples come from the one fields reader (a run directory or its .npz)."""
+    from continuum.fields import save_fields
+    from coupling.verify import isentropic_samples
+    from validation.synthetic import SyntheticParams, synthetic_fields
+
+    f = synthetic_fields(SyntheticParams())
+    save_fields(tmp_path, f)
+    dc, dp, c_bar = isentropic_samples(tmp_path, 2e-3)
+    i0 = int(np.searchsorted(f.time_s, f.outlet_open_time_s - 1e-12))
+    sel = (f.time_s >= f.outlet_open_time_s) & (f.time_s <= f.outlet_open_time_s + 2e-3)
+    inner = (f.z_m >= 0.15 * f.section_length_m) & (f.z_m <= 0.85 * f.section_length_m)
+    np.testing.assert_array_equal(dc, (f.particle_fraction[sel][:, inner]
+                                       - f.particle_fraction[i0, inner]).ravel())
+    np.testing.assert_array_equal(dp, (f.pressure_pa[sel][:, inner] - f.pressure_pa[i0, inner]).ravel())
+    assert c_bar == pytest.approx(float(np.mean(f.particle_fraction[i0, inner])))
+    same = isentropic_samples(tmp_path / "fields.npz", 2e-3)
+    np.testing.assert_array_equal(same[0], dc)

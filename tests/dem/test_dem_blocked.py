@@ -40,7 +40,7 @@ def test_negative_blocked_time_is_refused():
 @pytest.mark.engine
 @pytest.mark.slow
 def test_arch_stops_the_flow_from_the_bottom_up(tmp_path):
-    from validation.fields import load_fields
+    from continuum.fields import load_fields
     from validation.fronts import detect_fronts
 
     cfg = config_from_mapping(TINY)

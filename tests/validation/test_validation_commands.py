@@ -5,7 +5,7 @@ import json
 import pytest
 
 from validation import commands
-from validation.fields import save_fields
+from continuum.fields import save_fields
 from validation.synthetic import SyntheticParams, synthetic_fields
 
 

@@ -4,7 +4,7 @@ import json
 import numpy as np
 import pytest
 
-from validation.fields import load_fields
+from continuum.fields import load_fields
 from validation.report import SECTIONS, write_report
 
 TINY = {

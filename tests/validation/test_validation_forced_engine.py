@@ -7,7 +7,7 @@ import pytest
 
 from validation.closure import resample_uniform
 from validation.cycles import cycle_rule, forced_cycle_table, forcing_period_s
-from validation.fields import load_fields
+from continuum.fields import load_fields
 from validation.fronts import detect_fronts
 from validation.slabs import load_slabs
 

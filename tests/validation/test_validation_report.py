@@ -6,7 +6,7 @@ import subprocess
 import numpy as np
 import pytest
 
-from validation.fields import save_fields
+from continuum.fields import save_fields
 from validation.report import SECTIONS, write_report
 from validation.synthetic import SyntheticParams, synthetic_fields
 

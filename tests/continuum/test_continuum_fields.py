@@ -1,10 +1,10 @@
-"""validation/fields.py: the one reader of fields.npz validates the contract and round-trips."""
+"""continuum/fields.py: the one reader of fields.npz validates the contract and round-trips."""
 import json
 
 import numpy as np
 import pytest
 
-from validation.fields import FieldsError, load_fields, save_fields
+from continuum.fields import FieldsError, load_fields, save_fields
 from validation.synthetic import SyntheticParams, synthetic_fields
 
 
