@@ -218,7 +218,7 @@ _LIGGGHTS_INCLUDE = os.environ.get("GRANPIPE_LIGGGHTS_INCLUDE", "/usr/include/li
 _state: dict = {}
 
 
-NATIVE_ENV = "GRANPIPE_NATIVE"     # "0"/"no"/"off"/"false": no compiled helpers at all
+NATIVE_ENV = "GRANPIPE_NATIVE"     # "0"/"no"/"off"/"false": JIT kernels, implicit force fix
 
 
 def native_enabled() -> bool:
