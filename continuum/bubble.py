@@ -41,7 +41,7 @@ upwind v ∂v/∂z of the paper) at the faces, with the face values taken from t
   front face extrapolated from the last two cells, 1.5 q_{nf−1} − 0.5 q_{nf−2}; p advected
   with the centred difference w (p_{j+1} − p_{j−1})/(2 dξ). Observed order 2.
 - ``"upwind_cv"``: first-order upwind c and v (last cell at the front), centred p.
-- ``"first_order"``: upwind c, v and p (the scheme before issue 14: its ΔA_p/Δz at 2 mm is
+- ``"first_order"``: upwind c, v and p (the former default: its ΔA_p/Δz at 2 mm is
   ≈ 10 % below the mesh-converged value).
 
 Centred advection under forward Euler is stable because the pressure diffuses: the cell

@@ -1,4 +1,4 @@
-"""``granpipe continuum reproduce`` and ``granpipe continuum calibrate`` (SPEC §5, issue 14).
+"""``granpipe continuum reproduce`` and ``granpipe continuum calibrate`` (SPEC §5).
 
 ``reproduce --out DIR [--preset paper|physical] [--json]`` runs the paper's whole numerical
 experiment (continuum/reproduce.py) for the chosen preset and, for comparison, the other

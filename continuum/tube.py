@@ -1,4 +1,4 @@
-"""Lab-frame 1D model of the whole tube: hopper, compact column, constriction (issue 7).
+"""Lab-frame 1D model of the whole tube: hopper, compact column, constriction.
 
 The paper's model (SPEC §4) follows one bubble in the frame of its blockage front. This
 module solves the same physics on the full 1.25 m tube in the laboratory frame, with a
@@ -97,7 +97,7 @@ Boundaries
   injection (δp > 0) pushes against the grains in the orifice. This is what makes the model
   a DEM section's continuum twin (validation/twin.py).
 
-What the air outlet does (measured, see the report of issue 7): it throttles — the bottom
+What the air outlet does (in this model): it throttles — the bottom
 cell's pressure settles within the ≈ 23 Pa stopping depression and q̄ falls below q_B (by
 ≈ 10 % at the base parameters, to 0.16 q_B with a 1 %-area orifice) — with sub-millisecond
 outlet stops, but no whole-tube cycle: the Darcy leak through the orifice refills the bottom
@@ -107,8 +107,8 @@ has no steady flowing state with ũ > 0 (it accelerates unless ∂p/∂z = ρ c 
 tube is always cell-scale stop-and-go.
 - ``closed_ends=True`` shuts both ends for grains and air (conservation tests).
 
-Candidate mechanisms of a whole-tube cycle (measured for issue 7; ``--compare``, ``--scan``)
--------------------------------------------------------------------------------------------
+Candidate mechanisms of a whole-tube cycle (``--compare``, ``--scan``)
+----------------------------------------------------------------------
 (a) The arch at the constriction as a hysteretic outlet (``outlet_restart_g_ratio`` = r, an
     arch strength in units of g_eff/g; not from SPEC or DEM — SPEC §6 only says cohesion is
     the knob). Its hold time is bimodal, with nothing in between: for r up to ≈ 1.1 (base)
@@ -585,7 +585,7 @@ def _air_per_grain_face(m, c, f, downward, mu_hopper):
     neighbours, so m stays positive), as the bubble model's second-order scheme does
     (continuum/bubble.py); first-order upwind next to the bottom end or an empty cell. The
     hopper above face 0 holds ``mu_hopper``. First-order upwind here added a numerical
-    diffusion v dz/2 to the air carried with the grains (issue 14).
+    diffusion v dz/2 to the air carried with the grains.
     """
     n = c.shape[0]
     if downward:
@@ -721,7 +721,7 @@ def advance_tube(c, m, p, v, t, t_end,
                  work, accum, darcy_face_accum, outlet_state):
     """Advance the tube state from t to t_end in place; return (t, n_steps).
 
-    Compiled with fastmath (≈ 25 % faster): re-association only changes round-off, and
+    Compiled with fastmath (faster; README): re-association only changes round-off, and
     conservation does not depend on it, because every face flux is computed once and then
     added to one cell and subtracted from its neighbour.
 

@@ -3,7 +3,7 @@
 The maths and its documentation are in coupling/binning.py, which is the module to import.
 These are plain Python functions written in numba's nopython subset; coupling/native.py
 compiles them either ahead of time into a CPython extension (``numba.pycc``: the coupled DEM
-worker then runs them without importing numba or llvmlite, ≈ 125 MiB less resident memory) or,
+worker then runs them without importing numba or llvmlite, nor their memory) or,
 when that build is unavailable, with ``numba.njit`` — one source, two ways to run it. Called
 directly they run as (slow) Python.
 

@@ -22,8 +22,8 @@ Face fluxes (:func:`face_fluxes`): a bead cuts the plane at distance s from its 
 disc of area π(r² − s²), so Σ_i π(r_i² − s_i²) v_i is exactly the grain volume flux through a
 face and the bins' grain volumes change by its differences. coupling/air.py uses it for the air
 the grains carry through each face, (1 − c_f) v_f: with bin-averaged face values instead, a
-rigidly translating packing would pump air between bins (measured: ≈ 670 Pa rms of spurious
-pressure with the air trapped, against ≈ 1.2 Pa with the plane cuts; tests/coupling).
+rigidly translating packing would pump air between bins (spurious pressure with the air
+trapped; the README gives the figures, tests/coupling the check).
 
 Coordinates: the kernels take LIGGGHTS coordinates (z up, dem/geometry.py) and convert to
 SPEC's convention here, at one boundary: depth ζ = z_top − z (down from the top of the air
@@ -32,8 +32,7 @@ column), downward velocity v = −v_z.
 Kernels are pure (arrays and scalars in, arrays out), no Python loops, written in numba's
 nopython subset in coupling/_kernels_binning.py and run ahead-of-time compiled or with
 ``numba.njit(cache=True)`` (coupling/native.py: the coupled DEM worker then needs no numba).
-Measured on 30k beads of a settled 20 mm bed: see benchmarks/coupling.py (exact binning ≈ 0.1 ms
-against ≈ 1 ms for a numpy linear-hat binning).
+Its speed against a numpy linear-hat binning: benchmarks/coupling.py (figures in the README).
 """
 from __future__ import annotations
 

@@ -192,7 +192,7 @@ class AirCoupling:
     # their velocities those at t − dt/2; the fields written there act in that step's force.
     in_run = True
     # sum the per-atom forces at each refresh into last_total_force_up_n: a diagnostic (verify's
-    # momentum check, tests), ≈ 0.1 ms per refresh on 30k beads, so off by default
+    # momentum check, tests), one more pass over the beads per refresh, so off by default
     track_total_force = False
 
     def __init__(self, air_params, section_config, initial_pressure_pa=None, record=True):

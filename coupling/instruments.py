@@ -188,8 +188,7 @@ class Recorder:
 def csv_text(table) -> str:
     """CSV of equal-length float columns (header, ``%.9g``, NaN as an empty cell): the text
     ``pandas.DataFrame(table).to_csv(index=False, float_format="%.9g")`` writes, without
-    importing pandas in the DEM worker (≈ 66 MiB of resident memory for one small table;
-    benchmarks/coupling.py)."""
+    importing pandas in the DEM worker (its resident memory, for one small table; README)."""
     names = list(table)
     cells = np.stack([np.char.mod("%.9g", np.asarray(table[k], dtype=float)) for k in names], axis=1)
     cells[cells == "nan"] = ""

@@ -1,10 +1,10 @@
-"""The coupling kernels without numba at run time: ahead-of-time compilation (issue 4, speed).
+"""The coupling kernels without numba at run time: ahead-of-time compilation.
 
 Why: the air coupling runs its kernels inside the DEM worker process, and there numba itself
-is the memory cost, not the coupling's data (< 2 MiB for 30k beads): ``import numba`` adds
-≈ 70 MiB of resident memory and initialising LLVM for the first cached ``@njit`` kernel
-another ≈ 65 MiB, which alone put a coupled worker at 1.73× the uncoupled one's peak RSS
-(target ≤ 1.5; benchmarks/coupling.py).
+is the memory cost, not the coupling's data: ``import numba`` and initialising LLVM for the
+first cached ``@njit`` kernel would put a coupled worker above the memory target of
+benchmarks/coupling.py (coupled ≤ 1.5× uncoupled peak RSS). The speed is the same either way
+(the README's table, from benchmarks/kernels.py).
 
 What: the kernels are written once, as plain Python in numba's nopython subset, in
 ``coupling/_kernels_binning.py`` and ``coupling/_kernels_air.py`` (their public names are
@@ -13,7 +13,7 @@ ways:
 
 1. **native** (default): numba's own AOT compiler (``numba.pycc.CC``) builds all of them,
    with the same ``njit`` options, into one CPython extension module that needs only numpy at
-   run time. Loading it costs ≈ 0.3 MiB and no numba/llvmlite import.
+   run time. Loading it imports neither numba nor llvmlite.
 2. **JIT** (fallback): ``numba.njit(cache=True, **options)`` applied to a second copy of the
    same source module, imported only when needed.
 
@@ -39,14 +39,15 @@ It is built on first use, by whichever process first calls a kernel (normally th
 when the air hook starts), in a SEPARATE short-lived ``python`` process: the process that needs
 the kernels never imports numba, even on the first run. The builder takes an exclusive lock
 (``fcntl.flock``) so concurrent first uses build once, compiles into a temporary directory in
-the cache directory and publishes the file with ``os.replace`` (atomic). Build time ≈ 10–20 s,
+the cache directory and publishes the file with ``os.replace`` (atomic). It is built
 once per machine and version. ``python3 -m coupling.native`` builds (or reports) it ahead of
 time; ``--rebuild`` forces a new build.
 
 If the build fails (no C compiler, no Python headers, no setuptools, unwritable cache), the
 kernels run with numba's JIT and ONE warning goes to stderr; the failure is recorded next to
 the extension (``*.failed``) so later processes don't retry it (``python3 -m coupling.native
---rebuild`` does). ``GRANPIPE_NATIVE=0`` selects the JIT path silently.
+--rebuild`` does). ``GRANPIPE_NATIVE=0`` selects the JIT path silently. ``numba.pycc`` is
+deprecated (numba 0.68); a numba without it is such a failed build.
 """
 from __future__ import annotations
 

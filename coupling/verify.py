@@ -18,8 +18,8 @@ Every check runs LIGGGHTS through dem's protocol (cached settled bed → plugged
    and gravity cancel exactly: same positions, same contact history). Not the hook's own sum
    of its arrays, which equals π R² Δp by construction: this fails if LIGGGHTS does not apply
    the fields (fix not bound, wrong field, gravity folded in twice). Round-off (1e-9): the two
-   evaluations differ only by the air force added to each bead's force; measured 8e-16 on a
-   2 mm section (tests/coupling/test_coupling_verify.py).
+   evaluations differ only by the air force added to each bead's force
+   (tests/coupling/test_coupling_verify.py).
 4. Isentropic response in the trapped regime (K scaled, SPEC §7): δp/δc during the fast
    decompaction after opening, against γ p₀/(c̄(1 − c̄)) (the consistent slope; the paper's
    γ p₀/(1 − c̄) is printed beside it). 20 %.

@@ -50,7 +50,7 @@ def mpirun_command(np_: int, run_dir, mpirun: str | None = None) -> list[str]:
     """The launch command line for ``np_`` ranks (oversubscribes only beyond the core count)."""
     exe = mpirun or shutil.which("mpirun") or "mpirun"
     # yield when idle: on a shared machine a rank busy-polling in a collective steals the
-    # core its partner needs (measured here: 31 ms/step instead of ~1 ms under load 8).
+    # core its partner needs (many times slower per step under load; README).
     cmd = [exe, "--allow-run-as-root", "--bind-to", "none", "--mca", "mpi_yield_when_idle", "1",
            "-np", str(int(np_))]
     if int(np_) > (os.cpu_count() or 1):
