@@ -222,7 +222,7 @@ def ensure_built() -> Path | None:
     import time
 
     print(f"granpipe: compiling the coupling kernels ahead of time into {path} "
-          "(once per machine and version, ≈ 10-20 s)", file=sys.stderr, flush=True)
+          "(once per machine and version; minutes on a busy machine)", file=sys.stderr, flush=True)
     package_root = str(Path(__file__).resolve().parent.parent)
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join([package_root] + ([env["PYTHONPATH"]]

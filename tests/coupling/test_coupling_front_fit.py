@@ -67,7 +67,8 @@ def test_isentropic_samples_read_the_run_through_load_fields(tmp_path):
     inner = (f.z_m >= 0.15 * f.section_length_m) & (f.z_m <= 0.85 * f.section_length_m)
     np.testing.assert_array_equal(dc, (f.particle_fraction[sel][:, inner]
                                        - f.particle_fraction[i0, inner]).ravel())
-    np.testing.assert_array_equal(dp, (f.pressure_pa[sel][:, inner] - f.pressure_pa[i0, inner]).ravel())
+    np.testing.assert_array_equal(dp, (f.pressure_pa[sel][:, inner]
+                                       - f.pressure_pa[i0, inner]).ravel())
     assert c_bar == pytest.approx(float(np.mean(f.particle_fraction[i0, inner])))
     same = isentropic_samples(tmp_path / "fields.npz", 2e-3)
     np.testing.assert_array_equal(same[0], dc)
