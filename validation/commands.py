@@ -172,7 +172,7 @@ def _twin(args) -> int:
                              "config.toml)", "has no fields.npz")
     if args.out is not None:
         require_output_file("--out", args.out)
-    from .fields import FieldsError
+    from continuum.fields import FieldsError
     from .twin import compare_twin
     from .twin_report import write_twin_report
     try:

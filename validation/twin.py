@@ -74,12 +74,12 @@ from typing import Mapping
 import numpy as np
 
 from continuum import relations as rel
+from continuum.fields import Fields, load_fields
 from continuum.tube import OUTLET_FORCINGS, TubeParams, run_tube
 from continuum.validate import ParameterError, load_toml, require_range
 
 from .closure import resample_uniform
 from .cycles import CycleRow, cycle_rule, forced_cycle_table
-from .fields import Fields, load_fields
 from .fronts import FrontRule, bed_bins, detect_fronts
 
 __all__ = ["TwinSetup", "CycleMeasures", "TwinRun", "TwinComparison", "twin_setup",

@@ -8,9 +8,9 @@ import sys
 import numpy as np
 import pytest
 
+from continuum.fields import Fields, save_fields
 from continuum.tube import TubeParams
 from continuum.validate import ParameterError
-from validation.fields import Fields, save_fields
 from validation.twin import (TwinSetup, compare_twin, cycle_measures, run_twin, static_response,
                              twin_setup)
 
