@@ -1,4 +1,4 @@
-"""The continuum twin of a DEM section, and the cycle-by-cycle comparison (issue 13 item 5).
+"""The continuum twin of a DEM section, and the cycle-by-cycle comparison.
 
 The lab-frame model (continuum/tube.py) is set up as the section's own twin and run on the
 DEM's clock; both records are then read with the same analysis (validation/fronts.py,
