@@ -18,8 +18,8 @@ Every check runs LIGGGHTS through dem's protocol (cached settled bed → plugged
    and gravity cancel exactly: same positions, same contact history). Not the hook's own sum
    of its arrays, which equals π R² Δp by construction: this fails if LIGGGHTS does not apply
    the fields (fix not bound, wrong field, gravity folded in twice). Round-off (1e-9): the two
-   evaluations differ only by the air force added to each bead's force; measured 8e-16 on a
-   2 mm section (tests/coupling/test_coupling_verify.py).
+   evaluations differ only by the air force added to each bead's force
+   (tests/coupling/test_coupling_verify.py).
 4. Isentropic response in the trapped regime (K scaled, SPEC §7): δp/δc during the fast
    decompaction after opening, against γ p₀/(c̄(1 − c̄)) (the consistent slope; the paper's
    γ p₀/(1 − c̄) is printed beside it). 20 %.
@@ -46,7 +46,8 @@ from pathlib import Path
 
 import numpy as np
 
-from continuum.fronts import first_above
+from continuum.fields import load_fields
+from continuum.fronts import arrival_times, fit_front
 from continuum.relations import (GAMMA_AIR, P0_PA, carman_kozeny_permeability,
                                  isentropic_slope_consistent, isentropic_slope_paper,
                                  mixture_sound_speed, pressure_diffusivity)
@@ -303,52 +304,26 @@ def expected_mode_diffusivity(c_profile, length_m, h_m, p_pa=P0_PA, gamma=GAMMA_
     return d_eff, float(pressure_diffusivity(carman_kozeny_permeability(c_bar), c_bar, p_pa, gamma))
 
 
-def _line_rss(x, y, basis):
-    coef, *_ = np.linalg.lstsq(basis, y, rcond=None)
-    return float(np.sum((basis @ coef - y) ** 2)), coef
-
-
 def front_arrival_regimes(depth_m, arrival_s, min_points=4):
-    """Arrival time against depth: one straight line, or two joined at a break (BIC).
-
-    Why two: a decompaction front in a wall-supported column is screened (Janssen): its
-    amplitude decays with height (on the 20 mm verify bed by ≈ 2× every 1.5 mm), so above a
-    few screening lengths the displacement at the front is below the detection threshold and
-    the threshold is crossed only later, by the slow growth of the screened response. The
-    arrival curve then bends: a steep branch next to the outlet (the front) and a slow branch
-    above (not a front speed). The model t = a + b d + g max(0, d_b − d) (continuous at the
-    break depth d_b, scanned over the depths with ≥ ``min_points`` on each side) is chosen
-    over the single line t = a + b d when its Bayesian information criterion is lower
-    (n ln(RSS/n) + k ln n, k = 3 + 1 for the break against 2).
+    """Arrival time against depth: one straight line, or two joined at a break (BIC), by
+    :func:`continuum.fronts.fit_front` (least squares, ``two_branches``; its module docstring
+    gives the model and why a screened front bends the arrival curve).
 
     Returns a dict: ``front_m_s`` (speed of the branch next to the outlet, upward positive),
     ``single_line_m_s``, ``two_regimes`` (bool), and with two regimes ``break_depth_m`` and
     ``upper_branch_m_s``.
     """
-    d = np.asarray(depth_m, float)
-    t = np.asarray(arrival_s, float)
-    n = d.size
-    rss1, c1 = _line_rss(d, t, np.column_stack([np.ones(n), d]))
-    out = {"single_line_m_s": float(-1.0 / c1[1]) if c1[1] else float("nan"),
-           "two_regimes": False, "n_points": int(n)}
-    out["front_m_s"] = out["single_line_m_s"]
-    if n < 2 * min_points:
-        return out
-    ds = np.sort(d)
-    best = None
-    for k in range(min_points, n - min_points + 1):
-        d_break = 0.5 * (ds[k - 1] + ds[k])
-        rss, c = _line_rss(d, t, np.column_stack([np.ones(n), d, np.maximum(0.0, d_break - d)]))
-        if best is None or rss < best[0]:
-            best = (rss, d_break, c)
-    tiny = 1e-30          # an exact fit (synthetic data) must not take log(0)
-    bic1 = n * math.log(max(rss1, tiny) / n) + 2 * math.log(n)
-    bic2 = n * math.log(max(best[0], tiny) / n) + 4 * math.log(n)
-    rss2, d_break, c = best
-    if bic2 < bic1 and c[1] < 0:
-        out.update(two_regimes=True, break_depth_m=float(d_break), front_m_s=float(-1.0 / c[1]),
-                   upper_branch_m_s=float(-1.0 / (c[1] - c[2])) if c[1] != c[2] else float("inf"),
-                   bic_single=bic1, bic_two=bic2)
+    fit = fit_front(depth_m, arrival_s, robust=False, two_branches=True, min_points=min_points)
+    n = int(np.isfinite(np.asarray(arrival_s, float)).sum())
+    if fit is None:
+        return {"single_line_m_s": float("nan"), "two_regimes": False, "n_points": n,
+                "front_m_s": float("nan")}
+    # depth is SPEC's z (down from the top): the upward speed is −w
+    out = {"single_line_m_s": -fit.single_line_velocity_m_s, "two_regimes": fit.two_branches,
+           "n_points": n, "front_m_s": -fit.velocity_m_s}
+    if fit.two_branches:
+        out.update(break_depth_m=fit.break_z_m, upper_branch_m_s=-fit.upper_velocity_m_s,
+                   bic_single=fit.bic_single, bic_two=fit.bic_two)
     return out
 
 
@@ -381,8 +356,7 @@ def front_speed_from_displacements(times_s, disp_m, depth_m, open_time_s, fit_ra
     after = d[i_open:] - base
 
     def arrivals(level):
-        first = first_above(after, level, axis=0)
-        return np.where(first >= 0, t[i_open + np.maximum(first, 0)], np.nan)
+        return arrival_times(t[i_open:], after, level)
 
     def fit(arrival):
         sel = in_range & np.isfinite(arrival)
@@ -405,25 +379,26 @@ def front_speed_from_displacements(times_s, disp_m, depth_m, open_time_s, fit_ra
     return float(regimes["front_m_s"]), detail
 
 
-def isentropic_samples(fields_path, window_s, depth_range=(0.15, 0.85)):
+def isentropic_samples(run_dir, window_s, depth_range=(0.15, 0.85)):
     """(δc, δp, c̄): changes from the state at opening over (bin, t) in the first ``window_s``
     after opening, for the bins whose centres lie in ``depth_range`` (fractions of the
-    column), and the mean c of those bins at opening."""
-    f = np.load(fields_path)
-    t, c, p = f["time_s"], f["particle_fraction"], f["pressure_pa"]
-    t_open = float(f["outlet_open_time_s"])
+    column), and the mean c of those bins at opening. ``run_dir``: a run directory or its
+    ``fields.npz`` (read by :func:`continuum.fields.load_fields`)."""
+    f = load_fields(run_dir)
+    t, c, p = f.time_s, f.particle_fraction, f.pressure_pa
+    t_open = float(f.outlet_open_time_s)
     i0 = int(np.searchsorted(t, t_open - 1e-12))
     sel = (t >= t_open) & (t <= t_open + window_s)
-    z, length = f["z_m"], float(f["section_length_m"])
+    z, length = f.z_m, float(f.section_length_m)
     inner = (z >= depth_range[0] * length) & (z <= depth_range[1] * length)
     dc = (c[sel][:, inner] - c[i0, inner]).ravel()
     dp = (p[sel][:, inner] - p[i0, inner]).ravel()
     return dc, dp, float(np.mean(c[i0, inner]))
 
 
-def isentropic_slope_from_fields(fields_path, window_s, depth_range=(0.15, 0.85)):
+def isentropic_slope_from_fields(run_dir, window_s, depth_range=(0.15, 0.85)):
     """δp/δc regression (through the origin) over the :func:`isentropic_samples`."""
-    dc, dp, c_bar = isentropic_samples(fields_path, window_s, depth_range)
+    dc, dp, c_bar = isentropic_samples(run_dir, window_s, depth_range)
     slope = float(np.dot(dc, dp) / np.dot(dc, dc))
     corr = float(np.corrcoef(dc, dp)[0, 1])
     return slope, c_bar, {"n_points": int(dc.size), "correlation": corr,
@@ -575,7 +550,7 @@ def run_verify(quick=True, out_dir=None, cache_dir=None):
     # bins: the same depth range as the front fit (away from the loose top and the cone)
     arr = np.asarray(details["air_p0"].get("arrival_s", [np.nan]), dtype=float)
     window = float(np.nanmax(arr)) if np.any(np.isfinite(arr)) else sizes["flow_s"]
-    slope, c_bar, sdet = isentropic_slope_from_fields(out_dir / "air_p0" / "fields.npz", window,
+    slope, c_bar, sdet = isentropic_slope_from_fields(out_dir / "air_p0", window,
                                                       depth_range=(0.15, 0.85))
     sdet["window_s"] = window
     slope_exp = float(isentropic_slope_consistent(c_bar, P0_PA))
@@ -601,7 +576,7 @@ def run_verify(quick=True, out_dir=None, cache_dir=None):
                             runs["air_p0"]["front"]["depth_m"], speeds,
                             {k: details[k]["regimes"]["break_depth_m"] for k in details
                              if details[k].get("regimes", {}).get("two_regimes")})
-        dc, dp, _ = isentropic_samples(out_dir / "air_p0" / "fields.npz", window)
+        dc, dp, _ = isentropic_samples(out_dir / "air_p0", window)
         plot_isentropic(out_dir / "isentropic.png", dc, dp, slope_exp, sdet["paper_slope_pa"])
     except Exception as err:  # a figure must never hide the checks' numbers
         print(f"granpipe verify: plotting failed: {err}", file=sys.stderr)

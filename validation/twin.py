@@ -1,4 +1,4 @@
-"""The continuum twin of a DEM section, and the cycle-by-cycle comparison (issue 13 item 5).
+"""The continuum twin of a DEM section, and the cycle-by-cycle comparison.
 
 The lab-frame model (continuum/tube.py) is set up as the section's own twin and run on the
 DEM's clock; both records are then read with the same analysis (validation/fronts.py,
@@ -74,13 +74,13 @@ from typing import Mapping
 import numpy as np
 
 from continuum import relations as rel
+from continuum.fields import Fields, load_fields
 from continuum.forcing import OUTLET_FORCINGS
 from continuum.tube import TubeParams, run_tube
 from continuum.validate import ParameterError, load_toml, require_range
 
 from .closure import resample_uniform
 from .cycles import CycleRow, cycle_rule, forced_cycle_table
-from .fields import Fields, load_fields
 from .fronts import FrontRule, bed_bins, detect_fronts
 
 __all__ = ["TwinSetup", "CycleMeasures", "TwinRun", "TwinComparison", "twin_setup",
