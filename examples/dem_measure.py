@@ -134,7 +134,8 @@ def apertures(args):
 
 
 def stiffness(args):
-    from coupling.verify import VERIFY_SETTLE_VELOCITY_M_S, _run, front_speed_from_displacements
+    from coupling.verify import front_speed_from_displacements
+    from validation.verify import VERIFY_SETTLE_VELOCITY_M_S, _run
 
     rows = []
     for e in args.youngs:

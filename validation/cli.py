@@ -17,7 +17,7 @@ from continuum.validate import ParameterError
 COMMAND_MODULES = (
     "continuum.cli",
     "validation.dem_cli",
-    "coupling.cli",
+    "validation.verify_cli",
     "validation.commands",
     "validation.batch_cli",
 )

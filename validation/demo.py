@@ -33,7 +33,7 @@ DEMO_CONFIG = {
     "material": {"youngs_modulus_pa": 1.0e6, "wall_youngs_modulus_pa": 1.0e6,
                  "cohesion_bead_j_m3": 4e3, "cohesion_wall_j_m3": 4e3},
     "geometry": {"section_length_m": 8e-3, "aperture_m": 1.5e-3, "headroom_m": 2e-3},
-    # Settled to rest like the verify beds (bulk rms < 0.4 mm/s, coupling/verify.py): at the
+    # Settled to rest like the verify beds (bulk rms < 0.4 mm/s, validation/verify.py): at the
     # dem default (2 mm/s bulk, 20 mm/s top layer) the top layer still rattles when the outlet
     # opens, and its creep swamps the decompaction front.
     "protocol": {"fill_fraction": 0.3, "flow_s": 0.2, "static_s": 2e-3,

@@ -43,11 +43,11 @@ def test_demo_engine_failure_exits_3(tmp_path, monkeypatch, capsys):
 
 
 def test_verify_with_a_failing_check_exits_1(monkeypatch, capsys):
-    import coupling.verify
-    from coupling.verify import CheckResult
+    import validation.verify
+    from validation.verify import CheckResult
     bad = [CheckResult("1 pressure diffusion, fitted D", 0.5, 0.4, 0.05, False, 0.1, "m²/s"),
            CheckResult("2 steady permeation, mass flux", 1.0, 1.0, 0.01, True, 0.1, "kg/(m² s)")]
-    monkeypatch.setattr(coupling.verify, "run_verify", lambda **kw: bad)
+    monkeypatch.setattr(validation.verify, "run_verify", lambda **kw: bad)
     assert main(["verify", "--quick"]) == 1
     out = capsys.readouterr().out
     assert "FAIL  1 pressure diffusion" in out and "SOME CHECKS FAILED" in out

@@ -1,4 +1,4 @@
-"""``granpipe verify [--quick] [--json]``: the coupled-air physics cross-checks (coupling/verify.py).
+"""``granpipe verify [--quick] [--json]``: the coupled-air physics cross-checks (validation/verify.py).
 
 Registration imports only argparse/stdlib; numerics are imported in the handler.
 """
@@ -32,7 +32,7 @@ def _handle(args: argparse.Namespace) -> int:
     import os
 
     from continuum.validate import require_output_dir
-    from coupling.verify import run_verify
+    from validation.verify import run_verify
 
     if args.out is not None:
         require_output_dir("--out", args.out)              # before the first settle

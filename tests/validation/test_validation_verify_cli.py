@@ -1,5 +1,5 @@
 """`granpipe verify` is registered and documented (the checks themselves run in
-tests/coupling/test_coupling_hook_engine.py and via the command)."""
+tests/validation/test_validation_verify.py, through the command)."""
 import pytest
 
 from validation.cli import build_parser
