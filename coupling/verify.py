@@ -9,16 +9,16 @@ runs, sequences the checks and gives the verdict.
 2. Steady permeation (open ends, isothermal, p_top = p₀ + Δp): mass flux against the
    compressible-Darcy solution for K(z) piecewise constant on the measured c(z):
    F = ρ_ref (p_a² − p_b²) / (2 η_a p_ref ∫ dz/K). Also p² linear in ∫ dz/K. The state at each
-   refresh is kept by :class:`TracingAirCoupling`.
+   refresh is kept by :class:`TracingAirCoupling` (:func:`steady_permeation_flux`).
 3. Momentum: the air force LIGGGHTS actually applies, against π R² (p_bottom − p_top), at
-   every refresh of check 2's run. Measured from LIGGGHTS' own per-atom force array
-   (:meth:`TracingAirCoupling.applied_force_up_n`): at each refresh the beads' forces are
-   evaluated twice at the same positions and velocities (``run 0``), with the air's per-atom
-   fields zeroed and with them as written, and the difference Σ_i (f_z,i^air − f_z,i^no air)
-   is the force the engine added (contacts, walls and gravity cancel exactly: same positions,
-   same contact history). Not the hook's own sum of its arrays, which equals π R² Δp by
-   construction: this fails if LIGGGHTS does not apply the fields (fix not bound, wrong
-   field, gravity folded in twice).
+   every refresh of check 2's run (:func:`applied_force_errors`). Measured from LIGGGHTS' own
+   per-atom force array (:meth:`TracingAirCoupling.applied_force_up_n`): at each refresh the
+   beads' forces are evaluated twice at the same positions and velocities (``run 0``), with
+   the air's per-atom fields zeroed and with them as written, and the difference
+   Σ_i (f_z,i^air − f_z,i^no air) is the force the engine added (contacts, walls and gravity
+   cancel exactly: same positions, same contact history). Not the hook's own sum of its
+   arrays, which equals π R² Δp by construction: this fails if LIGGGHTS does not apply the
+   fields (fix not bound, wrong field, gravity folded in twice).
 4. Isentropic response in the trapped regime (K scaled, SPEC §7): δp/δc during the fast
    decompaction after opening (:func:`isentropic_slope_from_fields`), against
    γ p₀/(c̄(1 − c̄)) (the consistent slope; the paper's γ p₀/(1 − c̄) is printed beside it).
@@ -44,8 +44,8 @@ from continuum.relations import (GAMMA_AIR, P0_PA, carman_kozeny_permeability,
 from coupling.hook import AirCoupling, column_geometry
 
 __all__ = ["TracingAirCoupling", "FrontTracker", "fit_cosine_decay", "expected_mode_diffusivity",
-           "front_arrival_regimes", "front_speed_from_displacements", "isentropic_samples",
-           "isentropic_slope_from_fields"]
+           "steady_permeation_flux", "applied_force_errors", "front_arrival_regimes",
+           "front_speed_from_displacements", "isentropic_samples", "isentropic_slope_from_fields"]
 
 
 # ---------------------------------------------------------------------------- hooks (child side)
@@ -215,6 +215,63 @@ def expected_mode_diffusivity(c_profile, length_m, h_m, p_pa=P0_PA, gamma=GAMMA_
     d_eff = gamma * p_pa * k_eff / (AIR_VISCOSITY_PA_S * phi_eff)
     c_bar = float(c.mean())
     return d_eff, float(pressure_diffusivity(carman_kozeny_permeability(c_bar), c_bar, p_pa, gamma))
+
+
+def steady_permeation_flux(trace, permeability_m2, bin_width_m, rho_ref_kg_m3, viscosity_pa_s,
+                           top_pressure_pa, p0_pa=P0_PA):
+    """Check 2: (measured, expected) steady mass flux through the plugged bed, kg/(m² s), and
+    details.
+
+    Expected: F = ρ_ref (p_top² − p₀²) / (2 η_a p₀ ∫ dz/K), K piecewise constant on the bins
+    (``permeability_m2``, n_bins, m², at the end of the run; ``bin_width_m`` h), p₀ the bottom
+    and the reference pressure. Measured: the solver's face fluxes relative to the grains
+    (SPEC eq. 3: the bed still creeps under the added load, so the air carried by the grains,
+    upwind ρ times the face advection speed, is taken out), averaged over the last quarter of
+    the refreshes and over the interior faces. ``trace``: :class:`TracingAirCoupling`'s.
+    Details: the flux's spread over the faces (relative) and the largest departure of p² from
+    a line in ∫ dz/K (relative to p_top² − p₀²).
+    """
+    tr = trace
+    k_end = np.asarray(permeability_m2)
+    h = bin_width_m
+    resistance = float(np.sum(h / k_end))
+    f_exp = rho_ref_kg_m3 * (top_pressure_pa ** 2 - p0_pa ** 2) / (2 * viscosity_pa_s * p0_pa * resistance)
+    n_tail = max(1, len(tr["time_s"]) // 4)
+    rel_flux = []
+    for k in range(len(tr["time_s"]) - n_tail, len(tr["time_s"])):
+        p_k = np.asarray(tr["pressure_pa"][k])
+        rho_k = rho_ref_kg_m3 * p_k / p0_pa
+        w_face = np.asarray(tr["w_face_m_s"][k])[1:-1]   # what the solver advected with
+        rho_up = np.where(w_face > 0, rho_k[:-1], rho_k[1:])
+        f_k = np.asarray(tr["face_flux_kg_m2_s"][k])[1:-1]
+        rel_flux.append(f_k - w_face * rho_up)
+    flux = np.mean(rel_flux, axis=0)
+    f_meas = float(np.mean(flux))
+    p_end = np.asarray(tr["pressure_pa"][-1])
+    s_coord = np.concatenate([[0.0], np.cumsum(h / k_end) - 0.5 * h / k_end, [resistance]])
+    psq = np.concatenate([[top_pressure_pa ** 2], p_end ** 2, [p0_pa ** 2]])
+    lin = np.polyfit(s_coord, psq, 1)
+    psq_dev = float(np.max(np.abs(np.polyval(lin, s_coord) - psq)) / (top_pressure_pa ** 2 - p0_pa ** 2))
+    return f_meas, f_exp, {"flux_spread_over_faces": float(np.ptp(flux) / abs(f_meas)),
+                           "p_squared_max_deviation_from_linear": psq_dev}
+
+
+def applied_force_errors(trace):
+    """Check 3 on :class:`TracingAirCoupling`'s trace of a run with ``measure_applied_force``:
+    (applied force at the last refresh, π R² (p_bottom − p_top) there, both N upward; the largest
+    relative error of the applied force over the refreshes; the same for the hook's own sum of
+    its arrays, None without refreshes; the number of refreshes). The refreshes are those after
+    the first (the start's fields are written before any force evaluation)."""
+    tr = trace
+    f_app = np.asarray(tr["applied_force_up_n"])
+    f_upx = np.asarray(tr["expected_force_up_n"])[-len(f_app):] if len(f_app) else np.zeros(0)
+    f_own = np.asarray(tr["force_up_n"])[-len(f_app):] if len(f_app) else np.zeros(0)
+    err = (float(np.max(np.abs(f_app - f_upx)) / np.max(np.abs(f_upx)))
+           if len(f_app) and np.max(np.abs(f_upx)) > 0 else float("inf"))
+    own_err = (float(np.max(np.abs(f_own - f_upx)) / np.max(np.abs(f_upx)))
+               if len(f_app) and np.max(np.abs(f_upx)) > 0 else None)
+    return (float(f_app[-1]) if len(f_app) else float("nan"),
+            float(f_upx[-1]) if len(f_upx) else float("nan"), err, own_err, len(f_app))
 
 
 def front_arrival_regimes(depth_m, arrival_s, min_points=4):

@@ -36,9 +36,10 @@ from continuum.relations import (P0_PA, isentropic_slope_consistent, isentropic_
                                  mixture_sound_speed)
 from coupling.hook import column_geometry, regime_number_of
 from coupling.params import AirParams
-from coupling.verify import (FrontTracker, TracingAirCoupling, expected_mode_diffusivity,
-                             fit_cosine_decay, front_speed_from_displacements,
-                             isentropic_samples, isentropic_slope_from_fields)
+from coupling.verify import (FrontTracker, TracingAirCoupling, applied_force_errors,
+                             expected_mode_diffusivity, fit_cosine_decay,
+                             front_speed_from_displacements, isentropic_samples,
+                             isentropic_slope_from_fields, steady_permeation_flux)
 
 __all__ = ["CheckResult", "run_verify", "verify_configs", "verify_setup"]
 
@@ -197,52 +198,21 @@ def run_verify(quick=True, out_dir=None, cache_dir=None):
               "checks 2–3 steady permeation + momentum", cache_dir)
     a2 = s2["air"]
     tr = a2["trace"]
-    k_end = np.asarray(a2["permeability_m2"])
-    h = a2["bin_width_m"]
-    resistance = float(np.sum(h / k_end))
     p2 = AirParams.from_mapping(air2)
-    rho_ref = a2["rho_ref_kg_m3"]
-    f_exp = rho_ref * ((P0_PA + dp) ** 2 - P0_PA ** 2) / (2 * p2.viscosity_pa_s * P0_PA * resistance)
-    # Darcy flux RELATIVE TO THE GRAINS (SPEC eq. 3): the bed still creeps under the added
-    # load, so the air carried by the grains, ρ φ_f v_f, is taken out; averaged over the last
-    # quarter of the plugged stage.
-    n_tail = max(1, len(tr["time_s"]) // 4)
-    rel_flux = []
-    for k in range(len(tr["time_s"]) - n_tail, len(tr["time_s"])):
-        p_k = np.asarray(tr["pressure_pa"][k])
-        rho_k = rho_ref * p_k / P0_PA
-        w_face = np.asarray(tr["w_face_m_s"][k])[1:-1]   # what the solver advected with
-        rho_up = np.where(w_face > 0, rho_k[:-1], rho_k[1:])
-        f_k = np.asarray(tr["face_flux_kg_m2_s"][k])[1:-1]
-        rel_flux.append(f_k - w_face * rho_up)
-    flux = np.mean(rel_flux, axis=0)
-    f_meas = float(np.mean(flux))
+    f_meas, f_exp, pdet = steady_permeation_flux(tr, a2["permeability_m2"], a2["bin_width_m"],
+                                                 a2["rho_ref_kg_m3"], p2.viscosity_pa_s, P0_PA + dp)
     c2 = float(np.mean(tr["c"][-1]))
-    p_end = np.asarray(tr["pressure_pa"][-1])
-    s_coord = np.concatenate([[0.0], np.cumsum(h / k_end) - 0.5 * h / k_end, [resistance]])
-    psq = np.concatenate([[(P0_PA + dp) ** 2], p_end ** 2, [P0_PA ** 2]])
-    lin = np.polyfit(s_coord, psq, 1)
-    psq_dev = float(np.max(np.abs(np.polyval(lin, s_coord) - psq)) / ((P0_PA + dp) ** 2 - P0_PA ** 2))
     results.append(CheckResult(
         "2 steady permeation, mass flux", f_meas, f_exp, PERMEATION_TOLERANCE,
         _rel(f_meas, f_exp) <= PERMEATION_TOLERANCE,
-        regime_number_of(p2, length, c2), "kg/(m² s)",
-        {"flux_spread_over_faces": float(np.ptp(flux) / abs(f_meas)),
-         "p_squared_max_deviation_from_linear": psq_dev, "c_bar": c2}))
-    # the refreshes after the first (the start's fields are written before any force evaluation)
-    f_app = np.asarray(tr["applied_force_up_n"])
-    f_upx = np.asarray(tr["expected_force_up_n"])[-len(f_app):] if len(f_app) else np.zeros(0)
-    f_own = np.asarray(tr["force_up_n"])[-len(f_app):] if len(f_app) else np.zeros(0)
-    err = (float(np.max(np.abs(f_app - f_upx)) / np.max(np.abs(f_upx)))
-           if len(f_app) and np.max(np.abs(f_upx)) > 0 else float("inf"))
+        regime_number_of(p2, length, c2), "kg/(m² s)", {**pdet, "c_bar": c2}))
+    f_app, f_upx, err, own_err, refreshes = applied_force_errors(tr)
     results.append(CheckResult(
         "3 momentum: air force LIGGGHTS applied vs πR²(p_bottom − p_top)",
-        float(f_app[-1]) if len(f_app) else float("nan"),
-        float(f_upx[-1]) if len(f_upx) else float("nan"), MOMENTUM_TOLERANCE,
+        f_app, f_upx, MOMENTUM_TOLERANCE,
         err <= MOMENTUM_TOLERANCE, regime_number_of(p2, length, c2), "N",
-        {"max_relative_error_over_refreshes": err, "refreshes": len(f_app),
-         "hook_own_sum_max_relative_error": (float(np.max(np.abs(f_own - f_upx)) / np.max(np.abs(f_upx)))
-                                             if len(f_app) and np.max(np.abs(f_upx)) > 0 else None)}))
+        {"max_relative_error_over_refreshes": err, "refreshes": refreshes,
+         "hook_own_sum_max_relative_error": own_err}))
 
     # --- 4./5. trapped regime: flow runs with air at p0 and 4 p0, and without air
     scale = sizes["permeability_scale"]
