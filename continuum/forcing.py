@@ -11,6 +11,10 @@ take the same waveforms with the same keys, validated and evaluated here once:
   ``outlet_table_pressure_pa``), held after the last one, or repeated every period if set.
 
 t is the time since the outlet opened, s; δp = 0 before it.
+
+:func:`outlet_pressure_offset` is plain Python on floats, so that the DEM's air coupling
+evaluates it without loading numba (a coupled worker never imports numba);
+continuum/tube.py compiles the same source into its kernel.
 """
 from __future__ import annotations
 
@@ -18,7 +22,6 @@ import math
 from typing import Any, Mapping
 
 import numpy as np
-from numba import njit
 
 from .validate import ParameterError, require_choice, require_range
 
@@ -126,10 +129,10 @@ def forcing_arguments(values: Mapping[str, Any]) -> tuple:
             float(values["outlet_phase"]), tab_t, tab_dp)
 
 
-@njit(cache=True)
 def outlet_pressure_offset(t, kind, amplitude, offset, period, duty, phase, table_t, table_dp):
     """δp(t), Pa; t in s since the outlet opened (t < 0: 0). ``kind`` indexes
-    :data:`OUTLET_FORCINGS`; the rest is :func:`forcing_arguments` (module docstring)."""
+    :data:`OUTLET_FORCINGS`; the rest is :func:`forcing_arguments` (module docstring).
+    Written for numba too (continuum/tube.py compiles it): scalar arithmetic only."""
     if kind == 0 or t < 0.0:
         return 0.0
     if kind == 3:

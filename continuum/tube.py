@@ -165,12 +165,16 @@ from numba import njit
 
 from continuum import relations as rel
 from continuum.forcing import (FORCING_KEYS, OUTLET_FORCINGS, forcing_arguments,
-                               outlet_pressure_offset, validate_outlet_forcing)
+                               validate_outlet_forcing)
+from continuum.forcing import outlet_pressure_offset as _outlet_pressure_offset_py
 from continuum.validate import ParameterError, require_choice, require_positive, require_range
 
 __all__ = ["TubeParams", "TubeState", "TubeResult", "TubeStepper", "advance_tube",
            "beverloo_flux_m_s", "initial_static_column", "state_from_profiles", "run_tube",
            "air_density_at", "pressure_from_state"]
+
+# the forcing's δp(t), compiled from continuum/forcing.py's one source
+outlet_pressure_offset = njit(cache=True)(_outlet_pressure_offset_py)
 
 # Reference air density at p₀ (kg/m³; dry air at 20 °C). Air inertia is neglected, so only
 # ratios ρ_a/ρ_a0 enter the dynamics; the value sets the unit of the air-mass bookkeeping.
