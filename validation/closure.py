@@ -121,7 +121,9 @@ interval.
 *Intervals.* The independent units are release events (run × cycle): the slabs of one
 event share a rest reference, a drive history and correlated noise. Events are resampled
 with replacement (studentized bootstrap of the ratio; cluster-robust standard error);
-with fewer than 3 events the (event, slab) phases are the clusters. Per-run and per-event
+with fewer than 3 events the (event, slab) phases are the clusters, and with fewer than
+``FEW_CLUSTERS`` clusters the interval is Student's t on n − 1 dof (three seeds of one
+release each: t₀.₉₇₅ = 4.3). Per-run and per-event
 estimates are tested for consistency by χ² against the pooled J (a group's error: its own
 cluster SE if it has ≥ 4 clusters, at least its share of the whole record's precision, ⊕
 its own smoothing bias). Stability (:func:`slab_stability`): time stride ×2 (window halved,
@@ -1448,8 +1450,16 @@ def _chi2(values, ses, pooled) -> ConsistencyTest:
     return ConsistencyTest(stat, dof, float(stats.chi2.sf(stat, dof)))
 
 
+# Below this many clusters the "studentized" interval is Student's t on n − 1 dof with the
+# cluster-robust SE: a resample of a few clusters often repeats one of them, its SE is then
+# near zero, and the bootstrap's t quantiles are unbounded.
+FEW_CLUSTERS = 8
+
+
 def _bootstrap(num, den, settings: ReleaseSettings):
-    """Cluster bootstrap of J = Σnum/Σden: (studentized CI, percentile CI)."""
+    """Cluster bootstrap of J = Σnum/Σden: (studentized CI, percentile CI); with fewer than
+    :data:`FEW_CLUSTERS` clusters the first is the t interval."""
+    from scipy import stats
     j, se, n = _ratio_se(num, den)
     if n < 3 or not math.isfinite(se):
         return (math.nan, math.nan), (math.nan, math.nan)
@@ -1457,6 +1467,10 @@ def _bootstrap(num, den, settings: ReleaseSettings):
     num, den = num[keep], den[keep]
     rng = np.random.default_rng(settings.seed)
     alpha = 1.0 - settings.confidence
+    t_interval = None
+    if n < FEW_CLUSTERS:
+        q = float(stats.t.ppf(1 - alpha / 2, n - 1))
+        t_interval = (j - q * se, j + q * se)
     js, ts = [], []
     for r0 in range(0, settings.n_bootstrap, 500):
         b = min(500, settings.n_bootstrap - r0)
@@ -1471,7 +1485,7 @@ def _bootstrap(num, den, settings: ReleaseSettings):
     pct = (float(np.quantile(js, alpha / 2)), float(np.quantile(js, 1 - alpha / 2)))
     stud = (j - float(np.quantile(ts, 1 - alpha / 2)) * se,
             j - float(np.quantile(ts, alpha / 2)) * se)
-    return stud, pct
+    return (t_interval or stud), pct
 
 
 def _weighted_means(samples: ReleaseSamples, sel):

@@ -134,3 +134,17 @@ def test_campaign_pools_each_point(tmp_path):
     assert camp.points[0].result.n_runs == 2
     assert camp.points[2].result is None and "slabs.npz" in camp.points[2].error
     assert camp.to_mapping()["points"][1]["parameters"] == {"j_true": 150.0}
+
+
+def test_few_clusters_get_the_t_interval():
+    # three runs of one release each: the studentized bootstrap over 3 clusters is unbounded
+    # (a resample repeating one cluster has SE 0); the interval is Student's t on 2 dof
+    from scipy import stats
+    from validation.closure import _bootstrap, _ratio_se
+    num, den = np.array([241.9, 332.2, 217.2]), np.array([2.09, 3.27, 3.61])
+    j, se, n = _ratio_se(num, den)
+    (lo, hi), pct = _bootstrap(num, den, FAST)
+    q = stats.t.ppf(0.975, 2)
+    assert (lo, hi) == pytest.approx((j - q * se, j + q * se), rel=1e-12)
+    ratios = num / den             # a resample of one cluster three times: its own ratio
+    assert ratios.min() - 1e-9 <= pct[0] < pct[1] <= ratios.max() + 1e-9
