@@ -71,6 +71,20 @@ the same criterion, from its first check: the bed the later stages see is at res
 material's contact law. The measured packing fractions are in the README. A poured config's
 packing key omits the three keys (the poured deck reads none of them), so it is unchanged by
 their existence; a dense one includes them.
+
+Staged settling (speed)
+-----------------------
+Most of a settle is the pour falling through the loose fill region (about its own height)
+and the bed's last relaxation; neither needs the run's small time step. With
+``protocol.settle_rayleigh_fraction`` the fill and the settle loop run at that fraction of the
+Rayleigh time (at most :data:`MAX_SETTLE_RAYLEIGH_FRACTION`: the dense-bed stability limit is
+≈ 1 t_R, LIGGGHTS-NOTES), then the run's dt comes back and the bed meets the same criterion
+again at it, from the first check (so the bed handed on is at rest at the run's dt, and a
+dense preparation restores its friction at the same moment). ``protocol.fill_velocity_m_s``
+is the downward speed the beads are inserted with. Both enter the packing key; at their
+defaults (unstaged, 0.1 m/s) the deck and the key are those from before they existed. The
+benchmark against today's protocol (``benchmarks/dem.py --settle-compare``) and the figures
+are in the README.
 """
 from __future__ import annotations
 
@@ -88,6 +102,10 @@ __all__ = ["Material", "Geometry", "TimeStepping", "Protocol", "Output", "Sectio
 
 ROLLING_MODELS = ("epsd2", "epsd", "cdt", "none")
 PREPARATIONS = ("poured", "dense")
+MAX_SETTLE_RAYLEIGH_FRACTION = 0.5   # largest settling dt, Rayleigh times (module docstring)
+# protocol keys added after packings were first cached: at these values they enter no packing
+# key, so the keys (and caches) of configs that do not use them stay what they were
+LEGACY_PROTOCOL = {"fill_velocity_m_s": 0.1}
 MAX_COHESIVE_OVERLAP = 0.1     # largest allowed sjkr equilibrium overlap δ_eq / R* (docstring)
 
 
@@ -293,6 +311,10 @@ class Protocol:
                                                 # again (module docstring)
     preparation_friction: float = 0.07          # dense: sliding μ of every contact while it packs
     preparation_restitution: float = 0.5        # dense: restitution of every contact while it packs
+    fill_velocity_m_s: float = 0.1              # downward speed of the beads as they are inserted
+    settle_rayleigh_fraction: float | None = None   # dt while filling and settling, in Rayleigh
+                                                # times (None: the run's); then the criterion
+                                                # is met again at the run's dt (docstring)
 
     def __post_init__(self):
         if not isinstance(self.seed, int) or not 1 <= self.seed < 2**31 - 1:
@@ -315,6 +337,10 @@ class Protocol:
         require_choice("protocol.preparation", self.preparation, PREPARATIONS)
         require_range("protocol.preparation_friction", self.preparation_friction, 0.0, 1.0)
         require_range("protocol.preparation_restitution", self.preparation_restitution, 0.05, 1.0)
+        require_range("protocol.fill_velocity_m_s", self.fill_velocity_m_s, 0.0, 2.0)
+        if self.settle_rayleigh_fraction is not None:
+            require_range("protocol.settle_rayleigh_fraction", self.settle_rayleigh_fraction,
+                          0.0, MAX_SETTLE_RAYLEIGH_FRACTION, lo_open=True)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -374,6 +400,13 @@ class SectionConfig:
     def timestep_s(self) -> float:
         return self.time.timestep_s if self.time.timestep_s is not None else self.timestep_limit_s
 
+    @property
+    def settle_timestep_s(self) -> float:
+        """dt while filling and settling, s: ``protocol.settle_rayleigh_fraction`` × Rayleigh
+        time, or the run's dt."""
+        fraction = self.protocol.settle_rayleigh_fraction
+        return self.timestep_s if fraction is None else fraction * self.rayleigh_time_s
+
     def extension(self, name: str):
         for key, value in self.extensions:
             if key == name:
@@ -400,6 +433,9 @@ class SectionConfig:
             material["sjkr_model"] = self.material.cohesive
         protocol = {k: v for k, v in m["protocol"].items()
                     if k not in ("static_s", "flow_s", "blocked_s", "wall_shear_m_s")}
+        for key, value in LEGACY_PROTOCOL.items():
+            if protocol.get(key) == value:
+                del protocol[key]
         if self.protocol.preparation == "poured":
             # the poured deck never reads them: poured keys stay those of the configs (and the
             # cached packings) from before the dense preparation existed

@@ -20,8 +20,10 @@ Stages (SPEC §6):
    ``protocol.cohesion_during_settle = false``) fill and settle run at sjkr k = 0 and
    :attr:`Deck.cohesion_on` sets the configured k right after (dem/config.py says why).
    With ``protocol.preparation = "dense"`` the fill and this loop run at the reduced friction
-   and restitution, :attr:`Deck.restore_friction` brings the material's back, and the same
-   loop runs again from its first check (dem/config.py, "Preparation").
+   and restitution, :attr:`Deck.settle_finish` brings the material's back, and the same
+   loop runs again from its first check (dem/config.py, "Preparation"). With
+   ``protocol.settle_rayleigh_fraction`` the fill and first loop run at that time step, and
+   :attr:`Deck.settle_finish` brings back the run's before the second loop.
 4. **open** — ``unfix`` the plug wall and mesh (after the box top has come down to the
    settled column plus ``headroom_m``: :attr:`Deck.tighten`).
 5. **flow** — ``run`` for ``flow_s``.
@@ -146,8 +148,9 @@ class Deck:
     layout: SectionLayout
     _mesh_segments: int = 48
     cohesion_on: tuple = ()            # commands that switch sjkr on after settling
-    restore_friction: tuple = ()       # dense preparation: the material's friction, after the
-                                       # reduced-friction settle (then the bed settles again)
+    settle_finish: tuple = ()          # after a dense or staged first settle: the material's
+                                       # friction and the run's dt (then the bed settles again)
+    settle_first_chunk_steps: int = 0  # steps per check of the first settle (its dt)
     bulk_top_m: float = 0.0            # settle criterion: bulk = beads below this height
     settle_ceiling_m: float = 0.0      # … and no bead above this one (nothing still falling)
     settle_top_velocity_m_s: float = 0.0   # … and the top layer's rms speed below this
@@ -171,11 +174,11 @@ class Deck:
                 "newton off", "communicate single vel yes", "units si", "processors 1 1 *",
                 f"read_restart {restart_path}"]
 
-    def _settle_loop(self, name: str, min_checks: int) -> list[str]:
+    def _settle_loop(self, name: str, min_checks: int, chunk_steps: int) -> list[str]:
         return [
             f"variable {name}_i loop {self.settle_max_checks}",
             f"label {name}_loop",
-            f"run {self.settle_chunk_steps}",
+            f"run {chunk_steps}",
             f'if "${{{name}_i}} >= {min_checks} && ${{vrms_bulk}} < {self.settle_velocity_m_s:.6g}'
             f' && ${{vrms_top}} < {self.settle_top_velocity_m_s:.6g}'
             f' && ${{z_max}} < {self.settle_ceiling_m:.10g}" then "jump SELF {name}_done"',
@@ -186,15 +189,16 @@ class Deck:
 
     def settle_loop_text(self) -> list[str]:
         """The settle criterion as a LIGGGHTS loop (file deck only; in-process mirrors it).
-        A dense preparation runs it twice: at the reduced friction, then (after
-        :attr:`restore_friction`) at the material's, from its first check on."""
-        lines = self._settle_loop("settle", self.settle_min_checks)
-        if self.restore_friction:
-            lines = [*self._settle_loop("reduced", self.settle_min_checks),
-                     'print "granpipe: reduced-friction settle stopped at step ${stepnow} with '
+        A dense preparation or a staged time step runs it twice: at the reduced friction and
+        the settling dt, then (after :attr:`settle_finish`) at the material's friction and the
+        run's dt, from its first check on."""
+        lines = self._settle_loop("settle", self.settle_min_checks, self.settle_chunk_steps)
+        if self.settle_finish:
+            lines = [*self._settle_loop("first", self.settle_min_checks, self.settle_first_chunk_steps),
+                     'print "granpipe: first settle stopped at step ${stepnow} with '
                      'bulk vrms = ${vrms_bulk} m/s"',
-                     *self.restore_friction,
-                     *self._settle_loop("settle", 1)]
+                     *self.settle_finish,
+                     *self._settle_loop("settle", 1, self.settle_chunk_steps)]
         return [
             *lines,
             'print "granpipe: settle stopped at step ${stepnow} with vrms = ${vrms} m/s, '
@@ -364,7 +368,13 @@ def build_deck(cfg: SectionConfig, mesh_dir: str = ".") -> Deck:
             reduce_friction.append("fix m5 all property/global coefficientRollingFriction "
                                    "peratomtypepair " + _pairtable(0.0, 0.0))
             restore_friction.append(rolling_m5)
+    # Staged time step (protocol.settle_rayleigh_fraction): fill and settle at dt_settle, then
+    # the run's dt comes back and the bed meets the criterion again at it.
+    dt_settle = cfg.settle_timestep_s
+    staged = dt_settle != dt
+    settle_finish = list(restore_friction) + ([f"timestep {dt:.10g}"] if staged else [])
     fill = [
+        *([f"timestep {dt_settle:.10g}"] if staged else []),
         *(["fix m6 all property/global cohesionEnergyDensity peratomtypepair " + _pairtable(0.0, 0.0)]
           if cohesion_on else []),                                                 # k = 0
         *reduce_friction,
@@ -373,7 +383,7 @@ def build_deck(cfg: SectionConfig, mesh_dir: str = ".") -> Deck:
         f"region fillreg cylinder z 0.0 0.0 {g.tube_radius_m - m.max_radius_m - 1e-7:.10g} "
         f"{layout.z_fill_bottom_m:.10g} {layout.z_fill_top_m:.10g} units box",
         f"fix ins all insert/pack seed {seeds[1]} distributiontemplate pdd insert_every once "
-        f"overlapcheck yes all_in yes vel constant 0.0 0.0 -0.1 region fillreg "
+        f"overlapcheck yes all_in yes vel constant 0.0 0.0 {-p.fill_velocity_m_s:.10g} region fillreg "
         f"particles_in_region {n} ntry_mc 10000",
         "run 1",
         "unfix ins",
@@ -415,19 +425,20 @@ def build_deck(cfg: SectionConfig, mesh_dir: str = ".") -> Deck:
         static_begin = ["unfix tube", f"{tube} shear z {p.wall_shear_m_s:.10g}"]
         static_end = ["unfix tube", tube]
     chunk = _steps(p.settle_check_s, dt)
+    first_chunk = _steps(p.settle_check_s, dt_settle)
     return Deck(
         header=tuple(header), physics=tuple(physics), fill=tuple(fill), open=tuple(open_),
         static_begin=tuple(static_begin), static_end=tuple(static_end),
-        settle_chunk_steps=chunk,
-        settle_min_checks=max(1, int(math.ceil(p.settle_min_s / (chunk * dt)))),
-        settle_max_checks=max(1, int(math.ceil(p.settle_max_s / (chunk * dt)))),
+        settle_chunk_steps=chunk, settle_first_chunk_steps=first_chunk,
+        settle_min_checks=max(1, int(math.ceil(p.settle_min_s / (first_chunk * dt_settle)))),
+        settle_max_checks=max(1, int(math.ceil(p.settle_max_s / (first_chunk * dt_settle)))),
         settle_velocity_m_s=p.settle_velocity_m_s,
         static_steps=int(round(p.static_s / dt)), flow_steps=int(round(p.flow_s / dt)),
         blocked_steps=int(round(p.blocked_s / dt)), close=tuple(close_), tighten=tuple(tighten),
         flow_thermo=tuple(flow_thermo), arch_zone=arch_zone,
         flow_chunk_steps=_steps(o.snapshot_interval_s or p.flow_s or dt, dt),
         dt_s=dt, n_beads=n, layout=layout, _mesh_segments=g.mesh_segments,
-        cohesion_on=tuple(cohesion_on), restore_friction=tuple(restore_friction), bulk_top_m=bulk_top, settle_ceiling_m=settle_ceiling,
+        cohesion_on=tuple(cohesion_on), settle_finish=tuple(settle_finish), bulk_top_m=bulk_top, settle_ceiling_m=settle_ceiling,
         settle_top_velocity_m_s=min(SURFACE_SPEED_FACTOR * p.settle_velocity_m_s, MAX_SURFACE_SPEED_M_S))
 
 

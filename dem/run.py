@@ -29,8 +29,12 @@ the sum while the bulk under them is at rest. The same LIGGGHTS variables (``v_v
 ``v_z_max``, thresholds rounded as the deck prints them, :meth:`dem.deck.Deck.settle_test`)
 and the same chunks drive the file deck's loop, hence the same bed. A bed that has not
 settled by ``settle_max_s`` is an error. A dense preparation (dem/config.py) meets the
-criterion twice: at its reduced friction, then, after ``Deck.restore_friction``, with the
-material's, from the first check on. After settling, a cohesive config switches sjkr on
+criterion twice: at its reduced friction, then, after ``Deck.settle_finish``, with the
+material's, from the first check on; so does a staged time step
+(``protocol.settle_rayleigh_fraction``: first at the settling dt, then at the run's). With a
+staged dt the clock ``Engine.time_s`` = ntimestep · dt continues at the run's dt from the
+step count, so its origin moves; every stage after settling measures from its own start
+(``settle_time_s`` is the simulated settling time). After settling, a cohesive config switches sjkr on
 (``Deck.cohesion_on``; dem/config.py explains why the bed is poured dry).
 
 Settled packings are cached as LIGGGHTS restart files named by
@@ -349,53 +353,55 @@ def _settle(engine, deck: Deck, hooks, clock, run_dir, started):
         if hasattr(h, "stage_started"):
             h.stage_started("settle", engine.time_s)
     t_wall = time.perf_counter()
-    out = {}
-    if deck.restore_friction:
-        # dense preparation: settle at the reduced friction, restore it, settle again
+    t_start = engine.time_s
+    if deck.settle_finish:
+        # dense preparation and/or staged dt: settle, restore friction and dt, settle again
         first = _settle_loop(engine, deck, active, clock, run_dir, started, t_wall,
-                             deck.settle_min_checks, "reduced friction")
-        out = {"reduced_friction_settle_steps": first["settle_steps"],
-               "reduced_friction_bulk_vrms_m_s": first["settled_bulk_vrms_m_s"]}
-        engine.commands(deck.restore_friction)     # takes effect at the next run (pre yes)
-        rest = _settle_loop(engine, deck, active, clock, run_dir, started, t_wall, 1,
-                            "restored friction", steps_before=first["settle_steps"])
-        out["restored_friction_settle_steps"] = rest["settle_steps"]
-        rest["settle_steps"] += first["settle_steps"]
-        out.update(rest)
+                             deck.settle_min_checks, deck.settle_first_chunk_steps, "first settle")
+        first_time = engine.time_s - t_start
+        engine.commands(deck.settle_finish)        # takes effect at the next run (pre yes)
+        t_finish = engine.step * deck.dt_s
+        out = _settle_loop(engine, deck, active, clock, run_dir, started, t_wall, 1,
+                           deck.settle_chunk_steps, "settle", steps_before=first["settle_steps"])
+        out.update(settle_first_steps=first["settle_steps"], settle_finish_steps=out["settle_steps"],
+                   settle_first_bulk_vrms_m_s=first["settled_bulk_vrms_m_s"],
+                   settle_time_s=first_time + engine.time_s - t_finish)
+        out["settle_steps"] += first["settle_steps"]
     else:
         out = _settle_loop(engine, deck, active, clock, run_dir, started, t_wall,
-                           deck.settle_min_checks, "")
+                           deck.settle_min_checks, deck.settle_chunk_steps, "settle")
+        out["settle_time_s"] = engine.time_s - t_start
     engine.commands(deck.cohesion_on)              # takes effect at the next run (pre yes)
     out["settle_wall_s"] = time.perf_counter() - t_wall
     return out
 
 
-def _settle_loop(engine, deck: Deck, active, clock, run_dir, started, t_wall, min_checks, what,
-                 steps_before=0):
-    """One settle loop of the file deck's (``Deck._settle_loop``): chunks until the criterion
-    holds from the ``min_checks``-th check on."""
+def _settle_loop(engine, deck: Deck, active, clock, run_dir, started, t_wall, min_checks,
+                 chunk_steps, what, steps_before=0):
+    """One settle loop of the file deck's (``Deck._settle_loop``): chunks of ``chunk_steps``
+    until the criterion holds from the ``min_checks``-th check on."""
     for i in range(1, deck.settle_max_checks + 1):
         if active:
-            _run_stage(engine, "settle", deck.settle_chunk_steps, active, [], clock,
-                       deck.settle_chunk_steps, run_dir, started, announce=False)
+            _run_stage(engine, "settle", chunk_steps, active, [], clock,
+                       chunk_steps, run_dir, started, announce=False)
         else:
             engine.check_deadline()
-            engine.command(f"run {deck.settle_chunk_steps}")   # exactly the deck's command
+            engine.command(f"run {chunk_steps}")   # exactly the deck's command
         vrms = engine.variable("vrms")
         vrms_bulk = engine.variable("vrms_bulk")
         vrms_top = engine.variable("vrms_top")
         z_max = engine.variable("z_max")
-        clock.report("settle", steps_before + i * deck.settle_chunk_steps,
-                     deck.settle_min_checks * deck.settle_chunk_steps, engine.time_s, t_wall, 0)
+        clock.report("settle", steps_before + i * chunk_steps,
+                     deck.settle_min_checks * chunk_steps, engine.time_s, t_wall, 0)
         if not math.isfinite(vrms) or vrms > BLOWUP_SPEED_M_S:
             raise BlowUpError(f"settle: rms bead speed {vrms:.3g} m/s at step {engine.step}")
         if i >= min_checks and deck.settle_test(vrms_bulk, vrms_top, z_max):
-            return {"settle_steps": i * deck.settle_chunk_steps, "settled_vrms_m_s": vrms,
+            return {"settle_steps": i * chunk_steps, "settled_vrms_m_s": vrms,
                     "settled_bulk_vrms_m_s": vrms_bulk, "settled_top_vrms_m_s": vrms_top,
                     "settled_z_max_m": z_max}
-    raise SettleError(f"bed not settled{' at ' + what if what else ''} after "
-                      f"{deck.settle_max_checks * deck.settle_chunk_steps} steps "
-                      f"({deck.settle_max_checks * deck.settle_chunk_steps * deck.dt_s:.3g} s): "
+    raise SettleError(f"bed not settled ({what}) after "
+                      f"{deck.settle_max_checks * chunk_steps} steps "
+                      f"({deck.settle_max_checks * chunk_steps * engine.dt_s:.3g} s): "
                       f"bulk v_rms = {vrms_bulk:.3g} m/s (protocol.settle_velocity_m_s = "
                       f"{deck.settle_velocity_m_s}), top-layer v_rms = {vrms_top:.3g} m/s, "
                       f"highest bead at z = {z_max:.4g} m (ceiling "
@@ -542,9 +548,9 @@ def run_section_inprocess(cfg: SectionConfig, run_dir, *, cache_dir=None, use_ca
                         atomic_write_json(meta_path, {k: summary[k] for k in
                                                       ("settle_steps", "settled_vrms_m_s", "settle_wall_s",
                                                        "settled_bulk_vrms_m_s", "settled_top_vrms_m_s",
-                                                       "settled_z_max_m", "reduced_friction_settle_steps",
-                                                       "reduced_friction_bulk_vrms_m_s",
-                                                       "restored_friction_settle_steps") if k in summary})
+                                                       "settled_z_max_m", "settle_time_s", "settle_first_steps",
+                                                       "settle_first_bulk_vrms_m_s",
+                                                       "settle_finish_steps") if k in summary})
             summary["from_cache"] = bool(from_cache)
             clock.n_beads = engine.natoms
             summary["settled"] = settled_measurements(engine, cfg, deck)

@@ -36,6 +36,9 @@ def _err(mapping):
     ({"protocol": {"preparation_friction": -0.1}}, "protocol.preparation_friction"),
     ({"protocol": {"preparation_friction": 1.5}}, "protocol.preparation_friction"),
     ({"protocol": {"preparation_restitution": 0.0}}, "protocol.preparation_restitution"),
+    ({"protocol": {"settle_rayleigh_fraction": 0.8}}, "protocol.settle_rayleigh_fraction"),
+    ({"protocol": {"settle_rayleigh_fraction": 0.0}}, "protocol.settle_rayleigh_fraction"),
+    ({"protocol": {"fill_velocity_m_s": -0.1}}, "protocol.fill_velocity_m_s"),
 ])
 def test_bad_input_named(mapping, name):
     assert _err(mapping).name == name
@@ -127,3 +130,13 @@ def test_preparation_in_packing_key_only_when_dense():
     err = _err({"protocol": {"preparation_friction": 2.0}})
     assert "protocol.preparation_friction" in str(err) and "[0.0, 1.0]" in str(err)
     assert "'poured', 'dense'" in str(_err({"protocol": {"preparation": "tapped"}}))
+
+
+def test_staged_settle_keys_in_packing_key():
+    """The settling dt and the insertion speed shape the bed: both enter the key; at their
+    defaults (unstaged, 0.1 m/s, the deck before they existed) the key is unchanged."""
+    key = lambda **p: config_from_mapping({"protocol": p}, load_extensions=False).packing_key()  # noqa: E731
+    plain = key()
+    assert key(fill_velocity_m_s=0.1) == plain
+    assert len({plain, key(fill_velocity_m_s=0.3), key(settle_rayleigh_fraction=0.5),
+                key(settle_rayleigh_fraction=0.4)}) == 4

@@ -41,7 +41,7 @@ def test_dense_preparation_deck():
     and restitution, the material's re-issued, then the same settle loop again from its first
     check; poured: one loop, nothing re-issued."""
     poured = build_deck(_cfg())
-    assert poured.restore_friction == ()
+    assert poured.settle_finish == ()
     assert not any("coefficientFriction" in c for c in poured.fill)
     assert "\n".join(poured.settle_loop_text()).count("label ") == 2
     deck = build_deck(_cfg(protocol={"preparation": "dense", "preparation_friction": 0.15}))
@@ -49,19 +49,42 @@ def test_dense_preparation_deck():
     assert "coefficientFriction peratomtypepair 2 0.15 0.15 0.15 0.15" in reduced
     assert "coefficientRollingFriction peratomtypepair 2 0 0 0 0" in reduced
     assert "coefficientRestitution peratomtypepair 2 0.5 0.5 0.5 0.5" in reduced
-    assert sorted(deck.restore_friction) == sorted(c for c in deck.physics
+    assert sorted(deck.settle_finish) == sorted(c for c in deck.physics
                                                    if c.startswith(("fix m3 ", "fix m4 ", "fix m5 ")))
-    assert "coefficientFriction peratomtypepair 2 0.4 0.4 0.4 0.4" in deck.restore_friction[0]
+    assert "coefficientFriction peratomtypepair 2 0.4 0.4 0.4 0.4" in deck.settle_finish[0]
     loop = deck.settle_loop_text()
-    i_restore = loop.index(deck.restore_friction[0])
-    assert loop.index("label reduced_done") < i_restore < loop.index("label settle_loop")
+    i_restore = loop.index(deck.settle_finish[0])
+    assert loop.index("label first_done") < i_restore < loop.index("label settle_loop")
     assert f">= {deck.settle_min_checks} " in loop[3] and '"${settle_i} >= 1 ' in loop[loop.index("label settle_loop") + 2]
     text = deck.text()
-    assert text.index("label reduced_loop") < text.index("label settle_done") < text.index("unfix meshwall")
+    assert text.index("label first_loop") < text.index("label settle_done") < text.index("unfix meshwall")
     # without rolling friction only the sliding friction is reduced and restored
     none = build_deck(_cfg(material={"rolling_model": "none"},
                            protocol={"preparation": "dense", "preparation_restitution": 0.9}))
-    assert len(none.restore_friction) == 1 and "coefficientRollingFriction" not in "\n".join(none.fill)
+    assert len(none.settle_finish) == 1 and "coefficientRollingFriction" not in "\n".join(none.fill)
+
+
+def test_staged_settle_deck():
+    """protocol.settle_rayleigh_fraction: fill and first loop at that dt (chunks of the same
+    simulated time), the run's dt back, the loop again; fill_velocity_m_s in the insertion."""
+    cfg = _cfg(protocol={"settle_rayleigh_fraction": 0.5, "fill_velocity_m_s": 0.4})
+    deck = build_deck(cfg)
+    assert deck.fill[0] == f"timestep {0.5 * cfg.rayleigh_time_s:.10g}"
+    assert deck.settle_finish == (f"timestep {cfg.timestep_s:.10g}",)
+    assert deck.settle_first_chunk_steps * cfg.settle_timestep_s == pytest.approx(
+        deck.settle_chunk_steps * cfg.timestep_s, rel=2e-3)
+    assert abs(deck.settle_min_checks - build_deck(_cfg()).settle_min_checks) <= 1   # rounding
+    assert "vel constant 0.0 0.0 -0.4 region fillreg" in "\n".join(deck.fill)
+    loop = deck.settle_loop_text()
+    assert f"run {deck.settle_first_chunk_steps}" in loop and f"run {deck.settle_chunk_steps}" in loop
+    assert loop.index("label first_done") < loop.index(deck.settle_finish[0]) < loop.index("label settle_loop")
+    # both, with a dense preparation: the friction and the dt come back together
+    both = build_deck(_cfg(protocol={"settle_rayleigh_fraction": 0.5, "preparation": "dense"}))
+    assert both.settle_finish[-1].startswith("timestep ") and len(both.settle_finish) == 4
+    # the default deck is the unstaged one, with the legacy insertion speed
+    plain = build_deck(_cfg())
+    assert plain.settle_finish == () and "vel constant 0.0 0.0 -0.1 region" in "\n".join(plain.fill)
+    assert not any(c.startswith("timestep") for c in plain.fill)
 
 
 def test_seed_changes_only_seeds():

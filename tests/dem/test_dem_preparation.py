@@ -28,9 +28,9 @@ def test_dense_preparation_packs_at_the_experiments_fraction_at_rest(tmp_path):
     assert st["n_beads"] == s["n_beads_requested"]
     deck = build_deck(cfg)
     # at rest twice: at the packing friction, then with the material's (≥ one more check)
-    assert s["reduced_friction_bulk_vrms_m_s"] < cfg.protocol.settle_velocity_m_s
-    assert s["restored_friction_settle_steps"] >= deck.settle_chunk_steps
-    assert s["settle_steps"] == s["reduced_friction_settle_steps"] + s["restored_friction_settle_steps"]
+    assert s["settle_first_bulk_vrms_m_s"] < cfg.protocol.settle_velocity_m_s
+    assert s["settle_finish_steps"] >= deck.settle_chunk_steps
+    assert s["settle_steps"] == s["settle_first_steps"] + s["settle_finish_steps"]
     assert s["settled_bulk_vrms_m_s"] < cfg.protocol.settle_velocity_m_s
     assert s["settled_z_max_m"] < deck.settle_ceiling_m
     # friction restored: before sliding the base carries ≈ the weight, after it far less
