@@ -178,16 +178,25 @@ def campaign_figure(camp: CampaignClosure, parameter: str, log_x: bool | None = 
     rows = camp.table(parameter)
     fig, ax = plt.subplots(figsize=(7, 4))
     if rows:
-        x = np.array([float(r[0]) for r in rows])
+        try:
+            x = np.array([float(r[0]) for r in rows])
+            labels = None
+        except (TypeError, ValueError):      # a categorical parameter (e.g. the preparation)
+            labels = [str(r[0]) for r in rows]
+            x = np.arange(len(rows), dtype=float)
         j = np.array([r[1] for r in rows])
         lo = np.array([r[2] for r in rows])
         hi = np.array([r[3] for r in rows])
         ax.errorbar(x, j, yerr=[np.nan_to_num(j - lo), np.nan_to_num(hi - j)], fmt="o",
                     capsize=3)
-        if log_x is None:
-            log_x = bool(np.all(x > 0) and x.max() / x.min() >= 5)
-        if log_x:
-            ax.set_xscale("log")
+        if labels is not None:
+            ax.set_xticks(x, labels)
+            ax.set_xlim(-0.5, len(rows) - 0.5)
+        else:
+            if log_x is None:
+                log_x = bool(np.all(x > 0) and x.max() / x.min() >= 5)
+            if log_x:
+                ax.set_xscale("log")
     ax.axhline(0, color="0.6", lw=0.8)
     ax.set_xlabel(parameter)
     ax.set_ylabel("J (release phases, pooled runs)")

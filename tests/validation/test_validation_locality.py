@@ -97,3 +97,17 @@ def test_campaign_page_shows_locality_power_law_and_tables(tmp_path):
     law = camp.power_law("x", 81.0)
     assert law.exponent == pytest.approx(-0.5, abs=0.05)
     assert law.j_target_ci[0] < 450.0 / 9 < law.j_target_ci[1]
+
+
+def test_campaign_figure_takes_a_categorical_parameter(tmp_path):
+    from validation.closure import campaign_closure
+    from validation.closure_report import campaign_figure
+    from validation.slabs import save_slabs
+    pts = []
+    for prep, seed in (("dense", 41), ("poured", 42)):
+        d = tmp_path / prep
+        save_slabs(d, synthetic_slabs(seed=seed, n_cycles=4))
+        pts.append(({"protocol.preparation": prep}, [d]))
+    camp = campaign_closure(pts, FAST)
+    assert [r[0] for r in camp.table("protocol.preparation")] == ["dense", "poured"]
+    assert len(campaign_figure(camp, "protocol.preparation")) > 1000
