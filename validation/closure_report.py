@@ -479,11 +479,12 @@ def write_campaign_report(points, out: str | os.PathLike,
             if p.result is None or LOCALITY_PARAMETER not in params:
                 continue
             key = tuple(repr(params.get(k)) for k in others)
-            by_rest.setdefault(key, []).append(
-                (f"{_fmt(1e3 * float(params[LOCALITY_PARAMETER]), 3)} mm", runs))
+            by_rest.setdefault(key, []).append((float(params[LOCALITY_PARAMETER]), runs))
         for groups in by_rest.values():
             if len(groups) >= 2:
-                prof = locality_profile(sorted(groups, key=lambda g: float(g[0].split()[0])),
+                prof = locality_profile([(f"{_fmt(1e3 * length, 3)} mm", runs)
+                                         for length, runs in sorted(groups,
+                                                                    key=lambda g: g[0])],
                                         settings=settings)
                 parts += _locality_section(prof, "section length")
     rows = []
