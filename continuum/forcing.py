@@ -23,7 +23,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from .validate import ParameterError, require_choice, require_range
+from .validate import ParameterError, require_choice, require_numbers, require_range
 
 __all__ = ["OUTLET_FORCINGS", "FORCING_KEYS", "validate_outlet_forcing", "forcing_arguments",
            "outlet_pressure_offset"]
@@ -39,16 +39,6 @@ FORCING_KEYS = {
     "outlet_table_time_s": ("table",),
     "outlet_table_pressure_pa": ("table",),
 }
-
-
-def _numbers(name: str, value: Any) -> tuple:
-    if isinstance(value, (str, bytes)) or not hasattr(value, "__iter__"):
-        raise ParameterError(name, value, "a list of finite real numbers")
-    out = []
-    for item in value:
-        require_range(name, item, None, None)
-        out.append(float(item))
-    return tuple(out)
 
 
 def validate_outlet_forcing(values: Mapping[str, Any], defaults: Mapping[str, Any],
@@ -100,8 +90,8 @@ def validate_outlet_forcing(values: Mapping[str, Any], defaults: Mapping[str, An
                              "outlet_table_pressure_pa", None,
                              "a list of numbers (outlet_forcing = 'table' needs "
                              "outlet_table_time_s and outlet_table_pressure_pa)")
-    t = _numbers("outlet_table_time_s", t)
-    dp = _numbers("outlet_table_pressure_pa", dp)
+    t = require_numbers("outlet_table_time_s", t)
+    dp = require_numbers("outlet_table_pressure_pa", dp)
     if len(t) != len(dp) or len(t) < 2:
         raise ParameterError("outlet_table_pressure_pa", list(dp),
                              f"as many points as outlet_table_time_s ({len(t)}), at least 2")

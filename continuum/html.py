@@ -6,9 +6,11 @@ importing validation.
 """
 from __future__ import annotations
 
+import base64
 import html
+import io
 
-__all__ = ["REPORT_CSS", "html_table", "md_table"]
+__all__ = ["REPORT_CSS", "html_table", "md_table", "png_base64", "img_tag"]
 
 REPORT_CSS = """body{font-family:sans-serif;max-width:1250px;margin:1em auto;color:#222}
 table{border-collapse:collapse;font-size:13px;margin:.5em 0}td,th{border:1px solid #bbb;
@@ -32,3 +34,19 @@ def md_table(rows, header) -> str:
     for row in rows:
         out.append("| " + " | ".join(str(c).replace("|", "\\|") for c in row) + " |")
     return "\n".join(out)
+
+
+def png_base64(fig, dpi: int = 90) -> str:
+    """A matplotlib figure as a base64 PNG (tight bounding box), the figure then closed:
+    what a self-contained page embeds."""
+    import matplotlib.pyplot as plt
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=dpi, bbox_inches="tight")
+    plt.close(fig)
+    return base64.b64encode(buf.getvalue()).decode("ascii")
+
+
+def img_tag(b64: str, alt: str) -> str:
+    """An ``<img>`` of a base64 PNG, its alt text escaped."""
+    return f'<img alt="{html.escape(alt)}" src="data:image/png;base64,{b64}">'

@@ -77,6 +77,17 @@ def require_range(name: str, value: Any, lo: float | None = None, hi: float | No
         raise ParameterError(name, value, interval)
 
 
+def require_numbers(name: str, value: Any, lo: float | None = None) -> tuple:
+    """A list of finite real numbers (each ≥ ``lo`` when given), as a tuple of floats."""
+    if isinstance(value, (str, bytes)) or not hasattr(value, "__iter__"):
+        raise ParameterError(name, value, "a list of finite real numbers")
+    out = []
+    for item in value:
+        require_range(name, item, lo, None)
+        out.append(float(item))
+    return tuple(out)
+
+
 def require_positive(name: str, value: Any) -> None:
     """Require a finite real ``value > 0``."""
     require_range(name, value, 0.0, None, lo_open=True)

@@ -46,8 +46,8 @@ import numpy as np
 from continuum.forcing import (FORCING_KEYS, OUTLET_FORCINGS, forcing_arguments,
                                outlet_pressure_offset, validate_outlet_forcing)
 from continuum.relations import (AIR_VISCOSITY_PA_S, GAMMA_AIR, GRAIN_DIAMETER_M, P0_PA)
-from continuum.validate import (ParameterError, require_choice, require_positive,
-                                require_range)
+from continuum.validate import (ParameterError, require_choice, require_numbers,
+                                require_positive, require_range)
 
 __all__ = ["AirParams", "BOUNDARY_KINDS", "THERMODYNAMICS", "PERMEABILITY_MODELS",
            "COLUMN_BOTTOMS", "OUTLET_FORCINGS"]
@@ -56,16 +56,6 @@ BOUNDARY_KINDS = ("open", "closed")
 THERMODYNAMICS = ("isentropic", "isothermal")
 PERMEABILITY_MODELS = ("carman_kozeny", "fixed")
 COLUMN_BOTTOMS = ("cone_top", "aperture")
-def _as_float_tuple(name: str, value: Any, lo: float | None = 0.0) -> tuple[float, ...]:
-    if isinstance(value, (str, bytes)) or not hasattr(value, "__iter__"):
-        raise ParameterError(name, value, "a list of finite real numbers")
-    out = []
-    for item in value:
-        require_range(name, item, lo, None)
-        out.append(float(item))
-    return tuple(out)
-
-
 @dataclass(frozen=True)
 class AirParams:
     """Air model, force coupling and virtual instruments of one coupled run.
@@ -212,7 +202,7 @@ class AirParams:
         for name in ("probe_depths_m", "slice_depths_m"):
             value = getattr(self, name)
             if value is not None:
-                object.__setattr__(self, name, _as_float_tuple(name, value))
+                object.__setattr__(self, name, require_numbers(name, value, lo=0.0))
         require_range("slice_thickness_m", self.slice_thickness_m, 1e-5, 0.1)
         require_positive("sample_interval_s", self.sample_interval_s)
         require_choice("column_bottom", self.column_bottom, COLUMN_BOTTOMS)
@@ -280,10 +270,10 @@ class AirParams:
         kwargs = dict(mapping)
         for key in ("probe_depths_m", "slice_depths_m"):
             if key in kwargs and kwargs[key] is not None:
-                kwargs[key] = _as_float_tuple(key, kwargs[key])
+                kwargs[key] = require_numbers(key, kwargs[key], lo=0.0)
         for key in ("outlet_table_time_s", "outlet_table_pressure_pa"):
             if key in kwargs and kwargs[key] is not None:
-                kwargs[key] = _as_float_tuple(key, kwargs[key], lo=None)
+                kwargs[key] = require_numbers(key, kwargs[key])
         return cls(**kwargs)
 
     def to_mapping(self) -> dict[str, Any]:

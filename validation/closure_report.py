@@ -16,9 +16,7 @@ itself. Writes are atomic.
 """
 from __future__ import annotations
 
-import base64
 import html
-import io
 import math
 import os
 from pathlib import Path
@@ -30,6 +28,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from continuum.files import atomic_write_text  # noqa: E402
+from continuum.html import img_tag, png_base64  # noqa: E402
 
 from .closure import (CampaignClosure, LocalityProfile, ReleaseSettings,  # noqa: E402
                       SlabClosureResult, SlabStability, campaign_closure, locality_profile,
@@ -46,15 +45,10 @@ p.note{font-size:13px;color:#444}"""
 
 
 def _png(fig, dpi=90) -> str:
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=dpi, bbox_inches="tight")
-    plt.close(fig)
-    return base64.b64encode(buf.getvalue()).decode("ascii")
+    return png_base64(fig, dpi)
 
 
-def _img(b64: str, alt: str) -> str:
-    return f'<img alt="{html.escape(alt)}" src="data:image/png;base64,{b64}">'
-
+_img = img_tag
 
 def _fmt(x, digits=4) -> str:
     if x is None:

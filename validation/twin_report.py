@@ -11,9 +11,7 @@ atomic.
 """
 from __future__ import annotations
 
-import base64
 import html
-import io
 import math
 from pathlib import Path
 
@@ -24,7 +22,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from continuum.files import atomic_write_text  # noqa: E402
-from continuum.html import REPORT_CSS  # noqa: E402
+from continuum.html import REPORT_CSS, img_tag, png_base64  # noqa: E402
 
 from .twin import VARIANTS, TwinComparison  # noqa: E402
 
@@ -34,15 +32,10 @@ TWIN_FILENAME = "twin.html"
 
 
 def _png(fig, dpi=85) -> str:
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=dpi, bbox_inches="tight")
-    plt.close(fig)
-    return base64.b64encode(buf.getvalue()).decode("ascii")
+    return png_base64(fig, dpi)
 
 
-def _img(b64: str, alt: str) -> str:
-    return f'<img alt="{html.escape(alt)}" src="data:image/png;base64,{b64}">'
-
+_img = img_tag
 
 def _f(x, scale=1.0, digits=3) -> str:
     try:
