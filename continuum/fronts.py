@@ -75,28 +75,36 @@ def arrival_times(time_s, signal, threshold, start: int = 0) -> np.ndarray:
     return np.where(first >= 0, t[start + np.maximum(first, 0)], np.nan)
 
 
-def crossings(signal, threshold, start: int, persistence: int, max_events: int):
+def crossings(signal, threshold, start, persistence: int, max_events: int,
+              flowing: bool = False):
     """Start and stop sample indices of the episodes above ``threshold`` per column.
 
     Parameters
     ----------
     signal : (nt, n) float64, C-contiguous
     threshold : (n,) float64
-    start : int
-        First sample scanned (at least 1: a crossing lies between samples k − 1 and k).
+    start : int or (n,) int
+        First sample scanned, for all columns or per column (at least 1: a crossing lies
+        between samples k − 1 and k).
     persistence : int
         A start (stop) counts only if the signal stays above (at or below) θ from it for
         this many samples.
     max_events : int
+    flowing : bool
+        The state the scan starts in. True makes the first event a stop: the first sample
+        from ``start`` on at which the signal stays at or below θ (``on_idx`` is then −1 in
+        the first slot), e.g. a blockage looked for from a known time on.
 
     Returns
     -------
     on_idx, off_idx : (n, max_events) int64
         −1 where absent; an index k means the crossing lies between samples k − 1 and k.
     """
-    return _crossings_kernel()(np.ascontiguousarray(signal, dtype=float),
-                               np.ascontiguousarray(threshold, dtype=float), int(start),
-                               int(persistence), int(max_events))
+    signal = np.ascontiguousarray(signal, dtype=float)
+    starts = np.broadcast_to(np.asarray(start, dtype=np.int64), (signal.shape[1],))
+    return _crossings_kernel()(signal, np.ascontiguousarray(threshold, dtype=float),
+                               np.ascontiguousarray(starts), int(persistence),
+                               int(max_events), bool(flowing))
 
 
 @functools.lru_cache(maxsize=1)
@@ -108,15 +116,15 @@ def _crossings_kernel():
     return njit(cache=True)(_scan_crossings)
 
 
-def _scan_crossings(signal, threshold, start, persistence, max_events):
+def _scan_crossings(signal, threshold, starts, persistence, max_events, flowing0):
     """:func:`crossings`' loop (compiled by numba)."""
     nt, nb = signal.shape
     on_idx = -np.ones((nb, max_events), dtype=np.int64)
     off_idx = -np.ones((nb, max_events), dtype=np.int64)
     for j in range(nb):
         th = threshold[j]
-        k = max(start, 1)
-        flowing = False
+        k = max(starts[j], 1)
+        flowing = flowing0
         ev = 0
         while k < nt and ev < max_events:
             above = signal[k, j] > th

@@ -33,7 +33,7 @@ import math
 
 import numpy as np
 
-from continuum.fronts import arrival_times, fit_front
+from continuum.fronts import arrival_times, crossings, fit_front
 
 from .fronts import FrontAnalysis, FrontRule
 
@@ -145,15 +145,15 @@ def forced_cycle_table(fields, fronts: FrontAnalysis, persistence: int = 5) -> l
         t1 = onsets[k + 1] if k + 1 < len(onsets) else t[-1]
         injection = t0 + (1.0 - duty) * period
         window = np.flatnonzero((t >= t0) & (t < t1))
-        stop = np.full(bins.size, np.nan)
-        start = arrival_times(t[window], smooth[window], theta)
-        for j in np.flatnonzero(np.isfinite(start)):
-            sig = smooth[window, j]
-            below = (sig <= theta) & (t[window] >= max(injection, start[j]))
-            run = np.convolve(below, np.ones(persistence), mode="valid") >= persistence
-            hit = np.flatnonzero(run)
-            if hit.size:
-                stop[j] = t[window[hit[0]]]
+        tw, sw = t[window], smooth[window]
+        start = arrival_times(tw, sw, theta)
+        # a bin stops at its first persistent fall to θ once both it has started and the
+        # injection has begun; bins that never started are not scanned
+        scan_from = np.where(np.isfinite(start),
+                             np.searchsorted(tw, np.maximum(injection, start)), tw.size)
+        _, off = crossings(sw, np.full(bins.size, theta), scan_from, persistence, 1,
+                           flowing=True)
+        stop = np.where(off[:, 0] >= 0, tw[np.maximum(off[:, 0], 0)], np.nan)
         if np.sum(np.isfinite(start)) < max(3, bins.size // 2):
             continue
         tf = stop - start

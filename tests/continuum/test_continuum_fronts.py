@@ -46,6 +46,25 @@ def test_the_episode_scan_starts_where_first_above_does():
     assert on[0, 0] == 10
 
 
+def test_a_scan_started_flowing_finds_the_first_persistent_stop_per_column():
+    """``flowing=True`` from a per-column start: the first event is a stop, at the first
+    sample from that column's start on where the signal stays at or below θ for the
+    persistence; a brief dip does not count, and a column already below at its start stops
+    there."""
+    s = np.full((30, 3), 2.0)
+    s[8, 0] = 0.0                                    # a one-sample dip: not a stop
+    s[15:, 0] = 0.0                                  # column 0 stops at 15
+    s[5:, 1] = 0.0                                   # column 1 is below before its start (12)
+    s[3:, 2] = 0.0                                   # column 2 stops at 3, before its start (20)
+    s[20:22, 2] = 2.0                                # and is briefly above from its start
+    on, off = crossings(s, np.ones(3), np.array([2, 12, 20]), 3, 1, flowing=True)
+    assert on[:, 0].tolist() == [-1, -1, -1]
+    assert off[:, 0].tolist() == [15, 12, 22]
+    # a column whose start lies past the end is not scanned
+    _, off = crossings(s, np.ones(3), np.array([2, 12, 30]), 3, 1, flowing=True)
+    assert off[2, 0] == -1
+
+
 def test_one_front_fit_robust_or_least_squares():
     z = np.linspace(0.0, 0.02, 21)
     t = (0.02 - z) / 8.0                             # running up at 8 m/s: w = dz/dt = −8
