@@ -98,15 +98,24 @@ from continuum.validate import (ParameterError, load_toml, require_choice, requi
                                 require_range)
 
 __all__ = ["Material", "Geometry", "TimeStepping", "Protocol", "Output", "SectionConfig",
-           "load_config", "config_from_mapping", "rayleigh_time_s", "to_toml"]
+           "load_config", "config_from_mapping", "rayleigh_time_s", "to_toml",
+           "without_legacy_defaults"]
 
 ROLLING_MODELS = ("epsd2", "epsd", "cdt", "none")
 PREPARATIONS = ("poured", "dense")
 MAX_SETTLE_RAYLEIGH_FRACTION = 0.5   # largest settling dt, Rayleigh times (module docstring)
-# protocol keys added after packings were first cached: at these values they enter no packing
-# key, so the keys (and caches) of configs that do not use them stay what they were
+# protocol keys added after packings were cached and runs hashed: at these values (those that
+# reproduce the earlier behaviour) they enter no packing key and no run identity, so the keys,
+# caches and finished batch runs of configs that do not use them stay what they were
 LEGACY_PROTOCOL = {"fill_velocity_m_s": 0.1}
 MAX_COHESIVE_OVERLAP = 0.1     # largest allowed sjkr equilibrium overlap δ_eq / R* (docstring)
+
+
+def without_legacy_defaults(protocol: Mapping) -> dict:
+    """A copy of a ``[protocol]`` mapping without the :data:`LEGACY_PROTOCOL` keys that hold
+    their legacy value: what identifies a config (packing key, a batch run's hash)."""
+    return {k: v for k, v in protocol.items()
+            if not (k in LEGACY_PROTOCOL and v == LEGACY_PROTOCOL[k])}
 
 
 def effective_modulus_pa(e1_pa: float, nu1: float, e2_pa: float, nu2: float) -> float:
@@ -433,9 +442,7 @@ class SectionConfig:
             material["sjkr_model"] = self.material.cohesive
         protocol = {k: v for k, v in m["protocol"].items()
                     if k not in ("static_s", "flow_s", "blocked_s", "wall_shear_m_s")}
-        for key, value in LEGACY_PROTOCOL.items():
-            if protocol.get(key) == value:
-                del protocol[key]
+        protocol = without_legacy_defaults(protocol)
         if self.protocol.preparation == "poured":
             # the poured deck never reads them: poured keys stay those of the configs (and the
             # cached packings) from before the dense preparation existed

@@ -225,7 +225,16 @@ def _flatten_override_table(where: str, table: Mapping) -> list:
 
 
 def canonical_hash(config: Mapping, options: Mapping) -> str:
-    """SHA-256 (first :data:`HASH_LENGTH` hex digits) of a resolved config + run options."""
+    """SHA-256 (first :data:`HASH_LENGTH` hex digits) of a resolved config + run options.
+
+    Protocol keys added after runs were first hashed count only where they differ from the
+    value that reproduces the earlier behaviour (:data:`dem.config.LEGACY_PROTOCOL`): an
+    upgrade that adds a key leaves the finished runs of a batch finished."""
+    from dem.config import without_legacy_defaults
+
+    config = dict(config)
+    if isinstance(config.get("protocol"), Mapping):
+        config["protocol"] = without_legacy_defaults(config["protocol"])
     identity = {"config": config,
                 "run": {"np": int(options.get("np", 1)),
                         "extra_commands": list(options.get("extra_commands", ()))}}

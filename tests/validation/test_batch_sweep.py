@@ -48,6 +48,21 @@ def test_same_config_spelled_differently_gives_the_same_directory():
     assert canonical_hash({"a": 1, "b": {"c": 2, "d": 3}}, {}) == canonical_hash({"b": {"d": 3, "c": 2}, "a": 1}, {})
 
 
+def test_a_key_added_later_at_its_legacy_value_keeps_finished_runs_finished():
+    """A run hashed before a protocol key existed is the same run as one that gives the key
+    the value reproducing the old behaviour (dem.config.LEGACY_PROTOCOL); any other value is
+    a different run."""
+    from dem.config import LEGACY_PROTOCOL
+
+    a = sweep_from_mapping({"base": BASE}).runs[0]
+    for key, legacy in LEGACY_PROTOCOL.items():
+        before = {t: dict(v) for t, v in a.config.items()}
+        del before["protocol"][key]                   # the resolved config of an older version
+        assert canonical_hash(before, {}) == a.config_hash
+        other = sweep_from_mapping({"base": BASE, "runs": [{f"protocol.{key}": legacy * 0.5}]})
+        assert other.runs[0].config_hash != a.config_hash
+
+
 @pytest.mark.parametrize("data, name_part", [
     ({"base": BASE, "grid": {"geometry.apertur_m": [1e-3]}}, "apertur_m"),
     ({"base": BASE, "grid": {"geometry.aperture_m": [1e-3, 9e-3]}}, "geometry.aperture_m"),
