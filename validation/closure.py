@@ -144,6 +144,26 @@ A local closure gives one J for every length at ℓ = 0; a non-local one gives J
 with the section at ℓ = 0 and agree at its own ℓ, where the held-out R² is also largest.
 Why held-out R² to choose ℓ: it compares the forms on release events the fit has not seen,
 so a larger family cannot win by fitting noise; agreement across lengths is then the test.
+
+The plug form
+-------------
+``form="plug"`` fits the other end of that range, ℓ → ∞ with the weight taken out: the
+column held by its walls accelerates as one body under the part of the drive that has
+changed since its rest,
+
+    a_k = η (ḡ_eff − ḡ_eff,ref),   ḡ_eff = g + Σ F_air / Σ M over the slabs holding their beads,
+
+the same instant for every slab k; ḡ_eff,ref is the mean over the cycle's rest samples (the
+reference of the deficit). η is the fraction of the extra air force that becomes bed
+momentum; the rest goes into wall friction and the cone. Why this form: a column shorter
+than a few Janssen lengths R/(2μK) hangs its whole weight on the wall, so neither the
+weight nor a slab's own dilation can drive it; a change of the air force is what releases
+it, and the column answers to it as a whole. Where the local closure gives a J that falls
+as 1/L with the section (a ∝ ΔF_air/M ∝ 1/L at the same outlet pressure, while the deficits
+grow with L), the plug form gives one η for every length if it is the right one. In the
+estimator the deficit is then 1 on the release samples and the drive is the excess
+ḡ_eff − ḡ_eff,ref; the phases, intervals, stability and campaign pooling are unchanged, and
+the monotone fit has nothing to order (one deficit).
 """
 
 from __future__ import annotations
@@ -172,7 +192,8 @@ __all__ = ["ClosureSettings", "ClosureResult", "extract_closure", "isotonic_regr
            "fit_release", "isotonic_closure", "j_dependence", "slab_closure",
            "pooled_slab_regression", "slab_stability", "campaign_closure", "forcing_cycles",
            "opening_cycle", "DEM_RELEASE_SETTINGS", "nonlocal_deficit", "LocalityGroup",
-           "LocalityRow", "LocalityProfile", "locality_profile", "PowerLaw"]
+           "LocalityRow", "LocalityProfile", "locality_profile", "PowerLaw", "plug_drive",
+           "FORMS", "FORM_SYMBOL", "FORM_EQUATION"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -700,6 +721,13 @@ def j_stability(fields: Fields, strides=(1, 2, 4), bin_factors=(1, 2),
 # ============================================================================ release phases
 # The Lagrangian, phase-aware estimator (module docstring, "Release phases").
 
+FORMS = ("closure", "plug")
+# the fitted slope's name and the form, per ReleaseSettings.form
+FORM_SYMBOL = {"closure": "J", "plug": "η"}
+FORM_EQUATION = {"closure": "a = J (c_max − c) g_eff",
+                 "plug": "a = η (ḡ_eff − ḡ_eff,ref)"}
+
+
 @dataclasses.dataclass(frozen=True)
 class ReleaseSettings:
     """Settings of the release-phase estimator on Lagrangian slabs (module docstring).
@@ -743,6 +771,9 @@ class ReleaseSettings:
         0 for the paper's local closure. A positive ℓ replaces each slab's deficit by its
         average over the slabs around it at the same instant, weighted by exp(−|Δz|/ℓ)
         (:func:`nonlocal_deficit`; module docstring, "Locality").
+    form : {"closure", "plug"}
+        The paper's a = J (c_max − c) g_eff, or the plug form a = η (ḡ_eff − ḡ_eff,ref)
+        (module docstring, "The plug form"; the fitted slope is then η).
     """
 
     window_samples: int = 7
@@ -763,6 +794,7 @@ class ReleaseSettings:
     confidence: float = 0.95
     seed: int = 0
     deficit_length_m: float = 0.0
+    form: str = "closure"
 
     def __post_init__(self):
         require_range("window_samples", self.window_samples, 5, 10_001)
@@ -785,6 +817,10 @@ class ReleaseSettings:
             require_range("reference_gap_samples", self.reference_gap_samples, 0, 100_000)
         require_choice("drive", self.drive, ("force", "gradient"))
         require_choice("interval", self.interval, ("studentized", "percentile"))
+        require_choice("form", self.form, FORMS)
+        if self.form == "plug" and self.deficit_length_m > 0:
+            raise ParameterError("deficit_length_m", self.deficit_length_m,
+                                 "0 with form='plug' (the plug form has no deficit)")
         require_range("n_bootstrap", self.n_bootstrap, 100, 1_000_000)
         require_range("confidence", self.confidence, 0.5, 1.0, hi_open=True)
 
@@ -1067,8 +1103,27 @@ def _slab_terms(slabs, settings: ReleaseSettings, window: int | None = None,
         c = slabs.reference_fraction[None, :] - np.nan_to_num(d)
         g = drive_m_s2(slabs, particle_fraction=c, source="gradient")
     g = sg(g, w, 2, axis=0, mode="interp")
+    if settings.form == "plug":
+        d, g, sigma_d = np.where(np.isfinite(d), 1.0, np.nan), \
+            plug_drive(g, slabs.mass_kg, valid, cycles), 0.0
     return _Terms(v=v_s, a=a, d=d, g=g, usable=ok, cycles=cycles, sigma_v=sigma_v,
                   sigma_a=sigma_a, v_on=v_on, sigma_d=sigma_d, skipped=skipped)
+
+
+def plug_drive(drive, mass_kg, valid, cycles) -> np.ndarray:
+    """The plug form's drive (module docstring), (nt, ns) m/s²: the mass-weighted mean of
+    ``drive`` (g_eff per slab) over the slabs that hold their beads (``valid``), minus its
+    mean over each cycle's rest samples (from that rest to the next cycle's), the same for
+    every slab; NaN outside the cycles."""
+    m = np.where(valid, mass_kg[None, :], 0.0)
+    total = m.sum(axis=1)
+    bed = np.divide((np.nan_to_num(drive) * m).sum(axis=1), total,
+                    out=np.full(total.shape, np.nan), where=total > 0)
+    excess = np.full(bed.shape, np.nan)
+    for i, (r0, r1, _, _) in enumerate(cycles):
+        stop = cycles[i + 1][0] if i + 1 < len(cycles) else bed.size
+        excess[r0:stop] = bed[r0:stop] - np.nanmean(bed[r0:r1])
+    return np.repeat(excess[:, None], drive.shape[1], axis=1)
 
 
 @njit(cache=True)

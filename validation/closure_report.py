@@ -30,7 +30,8 @@ import numpy as np  # noqa: E402
 from continuum.files import atomic_write_text  # noqa: E402
 from continuum.html import img_tag, png_base64  # noqa: E402
 
-from .closure import (CampaignClosure, LocalityProfile, ReleaseSettings,  # noqa: E402
+from .closure import (FORM_EQUATION, FORM_SYMBOL, CampaignClosure,  # noqa: E402
+                      LocalityProfile, ReleaseSettings,
                       SlabClosureResult, SlabStability, campaign_closure, locality_profile,
                       pooled_slab_regression, slab_closure, slab_stability)
 
@@ -167,8 +168,10 @@ def closure_figures(res: SlabClosureResult, pooled: SlabClosureResult | None = N
     return figs
 
 
-def campaign_figure(camp: CampaignClosure, parameter: str, log_x: bool | None = None) -> str:
-    """J against ``parameter`` with the pooled 95 % intervals, base64 PNG."""
+def campaign_figure(camp: CampaignClosure, parameter: str, log_x: bool | None = None,
+                    symbol: str = "J") -> str:
+    """The fitted slope (``symbol``: J, or η of the plug form) against ``parameter`` with
+    the pooled 95 % intervals, base64 PNG."""
     rows = camp.table(parameter)
     fig, ax = plt.subplots(figsize=(7, 4))
     if rows:
@@ -193,8 +196,8 @@ def campaign_figure(camp: CampaignClosure, parameter: str, log_x: bool | None = 
                 ax.set_xscale("log")
     ax.axhline(0, color="0.6", lw=0.8)
     ax.set_xlabel(parameter)
-    ax.set_ylabel("J (release phases, pooled runs)")
-    ax.set_title(f"J against {parameter}")
+    ax.set_ylabel(f"{symbol} (release phases, pooled runs)")
+    ax.set_title(f"{symbol} against {parameter}")
     return _png(fig)
 
 
@@ -257,16 +260,20 @@ def _summary_rows(res: SlabClosureResult):
                                      sorted(res.phase_end_counts.items())))]
 
 
-def _group_rows(groups):
+def _group_rows(groups, form: str = "closure"):
+    """Table rows of per-run or per-event estimates; the plug form has no deficit."""
     return [(html.escape(g.label), _fmt(g.j_closure), _fmt(g.j_se, 3),
              _ci((g.j_closure - 1.96 * g.j_se, g.j_closure + 1.96 * g.j_se)),
              _fmt(g.mean_drive_m_s2, 3), _fmt(1e3 * g.mean_velocity_m_s, 3),
-             _fmt(1e3 * g.mean_deficit, 3), str(g.n_clusters), str(g.n_samples))
+             _fmt(1e3 * g.mean_deficit, 3) if form == "closure" else "—",
+             str(g.n_clusters), str(g.n_samples))
             for g in groups]
 
 
-_GROUP_HEADER = ("group", "J", "SE", "≈95 %", "g_eff [m/s²]", "v [mm/s]",
-                 "c_max − c [1e-3]", "clusters", "samples")
+def _group_header(form: str = "closure") -> tuple:
+    return ("group", FORM_SYMBOL[form], "SE", "≈95 %",
+            "g_eff [m/s²]" if form == "closure" else "ḡ_eff − ḡ_eff,ref [m/s²]", "v [mm/s]",
+            "c_max − c [1e-3]", "clusters", "samples")
 
 
 def write_closure_report(runs, out: str | os.PathLike,
@@ -288,6 +295,7 @@ def write_closure_report(runs, out: str | os.PathLike,
     -------
     Path of the page written.
     """
+    form = settings.form
     res = slab_closure(runs, settings)
     stab = slab_stability(runs, settings, baseline=res) if stability else None
     pooled = pooled_slab_regression(runs, settings) if contrast else None
@@ -319,9 +327,9 @@ def write_closure_report(runs, out: str | os.PathLike,
                       ("release events", _fmt(res.events_test.statistic, 4),
                        str(res.events_test.dof), _fmt(res.events_test.p_value, 3))],
                      ("groups", "χ²", "dof", "p")),
-              "<h3>Per run</h3>", _table(_group_rows(res.per_run), _GROUP_HEADER),
-              "<h3>Per release event</h3>", _table(_group_rows(res.per_event),
-                                                   _GROUP_HEADER),
+              "<h3>Per run</h3>", _table(_group_rows(res.per_run, form), _group_header(form)),
+              "<h3>Per release event</h3>", _table(_group_rows(res.per_event, form),
+                                                   _group_header(form)),
               "</section>"]
     if stab is not None:
         rows = [(html.escape(r.change), _fmt(r.j_closure), _ci(r.j_ci), _fmt(r.shift, 3),
@@ -415,16 +423,17 @@ def _point_label(point) -> str:
 
 
 # Where a power law in a parameter is extrapolated to: the paper's glass beads.
-EXTRAPOLATE = {"material.youngs_modulus_pa": (6.0e10, "glass, E ≈ 6e10 Pa; the paper's J "
-                                              "is 450")}
+EXTRAPOLATE = {"material.youngs_modulus_pa": (6.0e10, "glass, E ≈ 6e10 Pa")}
+PAPER_J = 450.0
 LOCALITY_PARAMETER = "geometry.section_length_m"
 
 
 def write_campaign_report(points, out: str | os.PathLike,
                           settings: ReleaseSettings = ReleaseSettings(), *,
-                          parameters=None, title: str = "J across a campaign",
+                          parameters=None, title: str | None = None,
                           stability: bool = True) -> Path:
-    """Write the campaign page: J against each swept parameter with intervals (in a star
+    """Write the campaign page: J (or the plug form's η, ``settings.form``) against each
+    swept parameter with intervals (in a star
     design, along each parameter with the others at their base value), a power law in the
     Young's modulus extrapolated to glass, the locality profile when the section length is
     swept, each point's stability table and the per-run table.
@@ -439,6 +448,8 @@ def write_campaign_report(points, out: str | os.PathLike,
         Compute each point's stability (stride ×2, slab width ×2, halves of its runs).
     """
     points = [(dict(p), list(r)) for p, r in points]
+    sym = FORM_SYMBOL[settings.form]
+    title = title or f"{sym} across a campaign"
     camp = campaign_closure(points, settings, stability=stability)
     names = []
     for p in camp.points:
@@ -449,24 +460,30 @@ def write_campaign_report(points, out: str | os.PathLike,
                               if k in p.parameters}) >= 2]
     parts = [f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>{html.escape(title)}"
              f"</title><style>{_CSS}</style></head><body><h1>{html.escape(title)}</h1>",
+             f'<p>Form fitted: <b>{html.escape(FORM_EQUATION[settings.form])}</b>'
+             + (' (the plug form: the column answers as one body to the change of the air '
+                'force since its rest; validation/closure.py, "The plug form").'
+                if settings.form == "plug" else " (the paper's local closure).") + '</p>',
              '<p class="note">Each point pools the release phases of its runs '
              '(validation/closure.py); intervals resample whole release events. Along each '
              'parameter the other parameters are held at their base value (the most common '
              'one).</p>']
     for name in parameters:
-        parts += [f'<section id="sweep-{html.escape(name)}"><h2>J against '
-                  f'{html.escape(name)}</h2>', _img(campaign_figure(camp, name),
-                                                    f"J against {name}")]
+        parts += [f'<section id="sweep-{html.escape(name)}"><h2>{sym} against '
+                  f'{html.escape(name)}</h2>',
+                  _img(campaign_figure(camp, name, symbol=sym), f"{sym} against {name}")]
         if name in EXTRAPOLATE:
             law = camp.power_law(name, EXTRAPOLATE[name][0])
             if law is not None:
-                parts.append(f'<p>J ∝ x^β with β = {_fmt(law.exponent, 3)} ± '
+                parts.append(f'<p>{sym} ∝ x^β with β = {_fmt(law.exponent, 3)} ± '
                              f'{_fmt(law.exponent_se, 2)} ({law.n_points} points, weighted '
-                             f'least squares of ln J on ln x); at x = {_fmt(law.x_target)} '
-                             f'({html.escape(EXTRAPOLATE[name][1])}): J ≈ '
-                             f'{_fmt(law.j_target, 3)} {_ci(law.j_target_ci)}.</p>')
+                             f'least squares of ln {sym} on ln x); at x = '
+                             f'{_fmt(law.x_target)} ({html.escape(EXTRAPOLATE[name][1])}): '
+                             f'{sym} ≈ {_fmt(law.j_target, 3)} {_ci(law.j_target_ci)}'
+                             + (f"; the paper's J is {_fmt(PAPER_J)}" if sym == "J" else "")
+                             + '.</p>')
         parts.append("</section>")
-    if LOCALITY_PARAMETER in parameters:
+    if LOCALITY_PARAMETER in parameters and settings.form == "closure":
         others = [k for k in names if k != LOCALITY_PARAMETER]
         by_rest = {}
         for p, (params, runs) in zip(camp.points, points):
@@ -494,7 +511,7 @@ def write_campaign_report(points, out: str | os.PathLike,
                        '<span class="warn">no</span>'), ""]
                      if r else ["—"] * 9 + [html.escape(p.error)]))
     parts += ['<section id="points"><h2>Points</h2>',
-              _table(rows, (*names, "J", "95 %", "half-width [%]", "R²", "R² monotone",
+              _table(rows, (*names, sym, "95 %", "half-width [%]", "R²", "R² monotone",
                             "runs", "events", "runs χ² p", "stable", "error"),
                      left=len(names)),
               "</section>"]
@@ -512,9 +529,9 @@ def write_campaign_report(points, out: str | os.PathLike,
             srows.append((html.escape(label), "halves χ² p",
                           _fmt(p.stability.halves_test.p_value, 3), "", "", "", ""))
         parts += ['<section id="stability"><h2>Stability of each point</h2>',
-                  '<p class="note">"within" = moves J by less than the point\'s interval '
-                  'half-width.</p>',
-                  _table(srows, ("point", "change", "J", "95 %", "shift", "within", "error"),
+                  f'<p class="note">"within" = moves {sym} by less than the point\'s '
+                  'interval half-width.</p>',
+                  _table(srows, ("point", "change", sym, "95 %", "shift", "within", "error"),
                          left=2), "</section>"]
     prows = []
     for p in camp.points:
@@ -522,8 +539,8 @@ def write_campaign_report(points, out: str | os.PathLike,
             continue
         label = _point_label(p)
         for g in p.result.per_run:
-            prows.append((html.escape(label), *_group_rows([g])[0]))
+            prows.append((html.escape(label), *_group_rows([g], settings.form)[0]))
     parts += ['<section id="runs"><h2>Per run</h2>',
-              _table(prows, ("point", *_GROUP_HEADER), left=2),
+              _table(prows, ("point", *_group_header(settings.form)), left=2),
               "</section></body></html>"]
     return atomic_write_text(Path(out), "\n".join(parts))

@@ -47,16 +47,19 @@ def _report(args) -> int:
     return 0
 
 
-def _release_settings(deficit_length_m: float):
-    """DEM_RELEASE_SETTINGS with ``--deficit-length-m`` (validated before any reading)."""
+def _release_settings(deficit_length_m: float, form: str = "closure"):
+    """DEM_RELEASE_SETTINGS with ``--deficit-length-m`` and ``--form`` (validated before any
+    reading)."""
     import dataclasses
 
     from continuum.validate import ParameterError
     from .closure import DEM_RELEASE_SETTINGS
     try:
-        return dataclasses.replace(DEM_RELEASE_SETTINGS, deficit_length_m=deficit_length_m)
+        return dataclasses.replace(DEM_RELEASE_SETTINGS, deficit_length_m=deficit_length_m,
+                                   form=form)
     except ParameterError as err:
-        raise err.renamed({"deficit_length_m": "--deficit-length-m"}) from None
+        raise err.renamed({"deficit_length_m": "--deficit-length-m",
+                           "form": "--form"}) from None
 
 
 def _campaign_closure(batch_dir, settings) -> int:
@@ -76,7 +79,9 @@ def _campaign_closure(batch_dir, settings) -> int:
     if not points:
         print(f"granpipe: error: {batch_dir} has no finished run", file=sys.stderr)
         return 2
-    out = Path(batch_dir) / "closure.html"
+    # one page per form, so that both can sit side by side in the batch directory
+    out = Path(batch_dir) / ("closure.html" if settings.form == "closure"
+                             else f"closure_{settings.form}.html")
     write_campaign_report([(dict(k), runs) for k, runs in points.items()], out,
                           settings, parameters=swept or None)
     print(out)
@@ -87,24 +92,27 @@ def _slab_closure(run_dir, settings):
     """The release-phase J of a run that wrote slabs.npz (validation/closure.py): (lines to
     print, mapping for --json)."""
     from continuum.validate import ParameterError
-    from .closure import slab_closure
+    from .closure import FORM_EQUATION, FORM_SYMBOL, slab_closure
     from .slabs import SlabsError
     try:
         r = slab_closure(run_dir, settings, keep_samples=False)
     except (ParameterError, SlabsError, ValueError) as err:
-        return [f"J from release phases (slabs): not extracted ({err})"], {"error": str(err)}
+        return [f"{FORM_SYMBOL[settings.form]} from release phases (slabs): not extracted "
+                f"({err})"], {"error": str(err)}
     worst = min(r.dependence, key=lambda d: d.constancy.p_value
                 if d.constancy.p_value == d.constancy.p_value else 1.0)
-    return [f"J from release phases (slabs) = {r.j_closure:.4g}  95% interval "
+    sym = FORM_SYMBOL[settings.form]
+    return [f"{sym} from release phases (slabs), {FORM_EQUATION[settings.form]}: "
+            f"{sym} = {r.j_closure:.4g}  95% interval "
             f"[{r.j_ci[0]:.4g}, {r.j_ci[1]:.4g}]  R² linear / monotone = {r.r2:.3f} / "
             f"{r.r2_isotonic:.3f}  ({r.n_events} events, {r.n_phases} phases); strongest "
-            f"dependence of J: {worst.variable} (χ² p = {worst.constancy.p_value:.2g})"], \
+            f"dependence of {sym}: {worst.variable} (χ² p = {worst.constancy.p_value:.2g})"], \
         r.to_mapping()
 
 
 def _closure(args) -> int:
     from .batch import is_batch_dir
-    release = _release_settings(args.deficit_length_m)
+    release = _release_settings(args.deficit_length_m, args.form)
     if is_batch_dir(args.run_dir):
         return _campaign_closure(args.run_dir, release)
     from continuum.validate import ParameterError
@@ -247,6 +255,12 @@ def register(subparsers) -> None:
     p.add_argument("--deficit-length-m", type=float, default=0.0, metavar="L",
                    help="release-phase fit with each slab's deficit averaged over exp(−|Δz|/L)"
                         " (m; default 0: the paper's local closure)")
+    p.add_argument("--form", choices=("closure", "plug"), default="closure",
+                   help="the release-phase form fitted: the paper's a = J (c_max − c) g_eff "
+                        "(default), or the plug form a = η (ḡ_eff − ḡ_eff,ref), the column "
+                        "answering as one body to the change of the air force since its rest "
+                        "(validation/closure.py); on a batch directory the plug page is "
+                        "DIR/closure_plug.html")
     p.set_defaults(handler=_closure)
 
     p = subparsers.add_parser(

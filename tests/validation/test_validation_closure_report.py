@@ -51,3 +51,22 @@ def test_campaign_page_plots_j_against_the_swept_parameter(tmp_path):
     assert 'id="sweep-cohesion"' not in text          # a parameter that does not vary
     assert text.count("data:image/png;base64,") == 1
     assert "no slabs file" in text
+
+
+def test_campaign_page_of_the_plug_form_names_eta_and_its_form(tmp_path):
+    """form="plug": the page fits η and says which form; no locality profile (the plug form
+    has no deficit), though the section length is swept."""
+    import dataclasses
+
+    a = save_slabs(tmp_path / "a", synthetic_slabs(seed=35)).parent
+    b = save_slabs(tmp_path / "b", synthetic_slabs(seed=36, section_length_m=0.01,
+                                                    n_slabs=20)).parent
+    points = [({"geometry.section_length_m": 0.02}, [a]),
+              ({"geometry.section_length_m": 0.01}, [b])]
+    plug = dataclasses.replace(FAST, form="plug")
+    text = write_campaign_report(points, tmp_path / "plug.html", plug).read_text()
+    _self_contained(text)
+    assert "<title>η across a campaign</title>" in text
+    assert "a = η (ḡ_eff − ḡ_eff,ref)" in text and ">η</th>" in text
+    assert 'id="locality"' not in text
+    assert 'id="sweep-geometry.section_length_m"' in text
