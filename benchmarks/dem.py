@@ -27,6 +27,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+import numpy as np
 
 # this file is benchmarks/dem.py: keep its directory off sys.path so `dem` is the package
 sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
@@ -133,7 +134,7 @@ def main(argv=None):
         t_ins.append(res["one_run_s"])
         t_chunks.append(res["chunked_s"])
         print(f"  repeat {i + 1}: binary {t_bins[-1]:.2f} s, in-process {t_ins[-1]:.2f} s, "
-              f"chunked {t_chunks[-1]:.2f} s", flush=True)
+              f"chunked {t_chunks[-1]:.2f} s (load {os.getloadavg()[0]:.2f})", flush=True)
     t_bin, t_in = min(t_bins), min(t_ins)
     res["chunked_s"] = min(t_chunks)
     t_bin_wall = float("nan")
@@ -143,7 +144,9 @@ def main(argv=None):
     print(f"in-process, 1 run : {t_in:7.2f} s  {ps(t_in):.3e} particle-steps/s")
     print(f"in-process, run {args.chunk} pre no ×{args.steps // args.chunk}: {res['chunked_s']:7.2f} s  "
           f"{ps(res['chunked_s']):.3e} particle-steps/s")
-    print(f"ratio binary/in-process: one run {t_bin / t_in:.3f}, chunked {t_bin / res['chunked_s']:.3f} (target >= 0.97)")
+    print(f"ratio binary/in-process: one run {t_bin / t_in:.3f}, chunked {t_bin / res['chunked_s']:.3f} "
+          f"(best/best; median/median {np.median(t_bins) / np.median(t_ins):.3f}; target >= 0.97; "
+          f"load {os.getloadavg()[0]:.2f})")
     print(f"work dir: {work}")
     return 0
 
