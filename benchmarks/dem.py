@@ -27,6 +27,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+
 import numpy as np
 
 # this file is benchmarks/dem.py: keep its directory off sys.path so `dem` is the package
