@@ -210,8 +210,94 @@ def carman_kozeny_bins(c, c_floor, grain_diameter_m, scale):
     return k
 
 
+def end_pressures(p_pa, w_face_m_s, k_bin_m2, h_m, eta_pa_s, top_kind, top_p_pa, bot_kind,
+                  bot_p_pa):
+    """(p_top_end, p_bottom_end), Pa: an open end's fixed value, a closed end's zero-flux wall
+    extrapolation (K/η) ∂p/∂z = φ v → p_wall = p_0 ∓ (h/2) η w / K (coupling/air.py)."""
+    n = p_pa.shape[0]
+    p_top = top_p_pa
+    if top_kind != OPEN:
+        g = eta_pa_s * w_face_m_s[0] / k_bin_m2[0]
+        p_top = p_pa[0] - 0.5 * h_m * g
+    p_bot = bot_p_pa
+    if bot_kind != OPEN:
+        g = eta_pa_s * w_face_m_s[n] / k_bin_m2[n - 1]
+        p_bot = p_pa[n - 1] + 0.5 * h_m * g
+    return p_top, p_bot
+
+
+def cell_gradients(p_pa, p_top_end_pa, p_bot_end_pa, h_m, out):
+    """∂p/∂z per bin into ``out`` (n,), Pa/m (z down): the mean of its two face gradients
+    (:func:`face_gradients`), which telescopes to the end pressures."""
+    g = face_gradients(p_pa, p_top_end_pa, p_bot_end_pa, h_m)
+    for j in range(out.shape[0]):
+        out[j] = 0.5 * (g[j] + g[j + 1])
+
+
+def column_step(dt_s, bot_p_pa, c, grain_velocity_m_s, w_in_m_s, has_w, bin_area_ratio,
+                face_area_ratio, k_fixed_m2, c_floor, grain_diameter_m, k_scale, h_m, eta_pa_s,
+                n_exp, p_ref_pa, rho_ref_kg_m3, top_kind, top_p_pa, bot_kind, n_iter,
+                phi, k_bin_m2, w_face_m_s, velocity_m_s, mass_kg_m2, p_pa, flux_kg_m2_s):
+    """One step of ``AirColumn.step`` (coupling/air.py), in place on the column's arrays.
+
+    From the new binned c (n,) and v̄ (n,, downward positive): φ = 1 − min(c, 0.95), K per bin
+    (``k_fixed_m2 · k_scale`` when ``k_fixed_m2 > 0``, else Carman–Kozeny), the air the grains
+    carry through the faces w (n+1,) — ``w_in_m_s`` when ``has_w``, else from the bin
+    averages, ¼ (φ_{j−1} + φ_j)(v_{j−1} + v_j) inside and φ v of the end bin at the ends — and
+    one :func:`air_step` on φ, K and w scaled by the bins' and faces' area ratios (ones in a
+    tube). Outputs (written): φ, K, w, v̄ (``velocity_m_s``), the air mass, pressure and face
+    mass flux. Returns the smallest new air mass, kg/m² (≤ 0: the step failed; the caller
+    raises).
+    """
+    n = c.shape[0]
+    for j in range(n):
+        phi[j] = 1.0 - min(c[j], PARTICLE_FRACTION_CAP)
+        velocity_m_s[j] = grain_velocity_m_s[j]
+    if k_fixed_m2 > 0.0:
+        for j in range(n):
+            k_bin_m2[j] = k_fixed_m2 * k_scale
+    else:
+        k_ck = carman_kozeny_bins(c, c_floor, grain_diameter_m, k_scale)
+        for j in range(n):
+            k_bin_m2[j] = k_ck[j]
+    if has_w:
+        for f in range(n + 1):
+            w_face_m_s[f] = w_in_m_s[f]
+    else:
+        for f in range(1, n):
+            w_face_m_s[f] = 0.25 * (phi[f - 1] + phi[f]) * (velocity_m_s[f - 1] + velocity_m_s[f])
+        w_face_m_s[0] = phi[0] * velocity_m_s[0]
+        w_face_m_s[n] = phi[n - 1] * velocity_m_s[n - 1]
+    phi_a = np.empty(n)
+    k_a = np.empty(n)
+    w_a = np.empty(n + 1)
+    for j in range(n):
+        phi_a[j] = phi[j] * bin_area_ratio[j]
+        k_a[j] = k_bin_m2[j] * bin_area_ratio[j]
+    for f in range(n + 1):
+        w_a[f] = w_face_m_s[f] * face_area_ratio[f]
+    mass, p, flux = air_step(mass_kg_m2, phi_a, w_a, k_a, dt_s, h_m, eta_pa_s, n_exp, p_ref_pa,
+                             rho_ref_kg_m3, top_kind, top_p_pa, bot_kind, bot_p_pa, n_iter)
+    smallest = mass[0]
+    for j in range(n):
+        smallest = min(smallest, mass[j])
+        mass_kg_m2[j] = mass[j]
+        p_pa[j] = p[j]
+    for f in range(n + 1):
+        flux_kg_m2_s[f] = flux[f]
+    return smallest
+
+
 JIT_OPTIONS = {"_thomas": {}, "_faces": {}, "_density_and_faces": {}, "air_step": {},
-               "face_gradients": {}, "force_coefficients": {}, "carman_kozeny_bins": {}}
+               "face_gradients": {}, "force_coefficients": {}, "carman_kozeny_bins": {},
+               "end_pressures": {}, "cell_gradients": {}, "column_step": {}}
+
+# column_step's arguments after (dt_s, bot_p_pa): c, v̄, w_in, has_w, the area ratios, K's
+# parameters, the air's parameters, then the column's seven written arrays
+_COLUMN = ("{a}, {a}, {a}, intp, {a}, {a}, f8, f8, f8, f8, f8, f8, f8, f8, f8, intp, f8, intp,"
+           " intp, {a}, {a}, {a}, {a}, {a}, {a}, {a}")
+COLUMN_STEP_ARGUMENTS = _COLUMN.format(a="f8[::1]")
+COLUMN_STEP_ARGUMENTS_ANY = _COLUMN.format(a="f8[:]")
 
 NATIVE_SIGNATURES = {
     "air_step": (
@@ -224,5 +310,10 @@ NATIVE_SIGNATURES = {
     "force_coefficients": (
         "UniTuple(f8[::1], 2)(f8[::1], f8[::1], f8[::1], f8[::1], f8, f8)",
         "UniTuple(f8[::1], 2)(f8[:], f8[:], f8[:], f8[:], f8, f8)"),
+    "end_pressures": ("UniTuple(f8, 2)(f8[::1], f8[::1], f8[::1], f8, f8, intp, f8, intp, f8)",
+                      "UniTuple(f8, 2)(f8[:], f8[:], f8[:], f8, f8, intp, f8, intp, f8)"),
+    "cell_gradients": ("void(f8[::1], f8, f8, f8, f8[::1])", "void(f8[:], f8, f8, f8, f8[:])"),
+    "column_step": ("f8(f8, f8, " + COLUMN_STEP_ARGUMENTS + ")",
+                    "f8(f8, f8, " + COLUMN_STEP_ARGUMENTS_ANY + ")"),
 }
-OUTPUT_ARGUMENTS = {}
+OUTPUT_ARGUMENTS = {"cell_gradients": (4,), "column_step": tuple(range(21, 28))}

@@ -188,6 +188,42 @@ def bin_averages(volume_m3, volume_velocity_m4_s, face_area_m2, face_flux_m3_s, 
     return c, v, w
 
 
+def bin_fields(volume_m3, volume_velocity_m4_s, face_area_m2, face_flux_m3_s, has_faces, cone,
+               bin_volume_m3, tube_area_m2, bin_area_ratio, face_area_ratio, c, v, w):
+    """The air's fields from the binned sums (after the MPI reduction), written into c (n,),
+    v (n,) and, with ``has_faces``, w (n+1,): :func:`bin_averages`, and in a column through
+    the cone (``cone``) c over each bin's own volume and w from each face's own area
+    (``bin_area_ratio``, ``face_area_ratio``: over the tube's). Without face sums (beads
+    larger than a bin) w is left alone and ``face_*`` are ignored.
+
+    Returns
+    -------
+    float
+        The grains' outlet flux q, m/s per unit TUBE area: through the aperture (the last face)
+        in a cone column with face sums, else c v̄ of the deepest bin (× its area ratio).
+    """
+    n = volume_m3.shape[0]
+    c_, v_, w_ = bin_averages(volume_m3, volume_velocity_m4_s, face_area_m2, face_flux_m3_s,
+                              bin_volume_m3, tube_area_m2)
+    for j in range(n):
+        c[j] = c_[j] / bin_area_ratio[j] if cone else c_[j]
+        v[j] = v_[j]
+    if has_faces:
+        for f in range(n + 1):
+            if cone:
+                area = face_area_m2[f]
+                v_face = face_flux_m3_s[f] / area if area > 0.0 else 0.0
+                w[f] = (1.0 - min(area / (tube_area_m2 * face_area_ratio[f]),
+                                  PARTICLE_FRACTION_CAP)) * v_face
+            else:
+                w[f] = w_[f]
+    if cone and has_faces:
+        return face_flux_m3_s[n] / tube_area_m2
+    if cone:
+        return c[n - 1] * v[n - 1] * bin_area_ratio[n - 1]
+    return c[n - 1] * v[n - 1]
+
+
 def face_fluxes(slot, lower_volume_m3, x_m, v_m_s, radius_m, z_top_m, bin_width_m, n_bins):
     """Grain area and grain volume flux through each bin face (planes at depths f h, f = 0..n).
 
@@ -320,6 +356,7 @@ JIT_OPTIONS = {
     "bin_particles_and_faces": _FAST,
     "face_fluxes": _FAST,
     "bin_averages": {},
+    "bin_fields": {},
     "split_to_particles": _FAST,
     "max_two_bins": {},
     "bin_particles_general": {},
@@ -339,6 +376,10 @@ NATIVE_SIGNATURES = {
         _BINS4 + "(f8[:, :], f8[:, :], f8[:], f8, f8, intp, intp[:], f8[:])"),
     "bin_averages": (_BINS3 + "(f8[::1], f8[::1], f8[::1], f8[::1], f8, f8)",
                      _BINS3 + "(f8[:], f8[:], f8[:], f8[:], f8, f8)"),
+    "bin_fields": (
+        "f8(f8[::1], f8[::1], f8[::1], f8[::1], intp, intp, f8, f8, f8[::1], f8[::1], f8[::1],"
+        " f8[::1], f8[::1])",
+        "f8(f8[:], f8[:], f8[:], f8[:], intp, intp, f8, f8, f8[:], f8[:], f8[:], f8[:], f8[:])"),
     "face_fluxes": (
         _BINS2 + "(intp[::1], f8[::1], f8[:, ::1], f8[:, ::1], f8[::1], f8, f8, intp)",
         _BINS2 + "(intp[:], f8[:], f8[:, :], f8[:, :], f8[:], f8, f8, intp)"),
@@ -355,6 +396,7 @@ NATIVE_SIGNATURES = {
 }
 OUTPUT_ARGUMENTS = {
     "bin_particles": (6, 7),
+    "bin_fields": (10, 11, 12),
     "bin_particles_and_faces": (6, 7),
     "split_to_particles": (5, 6),
     "split_to_particles_general": (6, 7),

@@ -65,6 +65,9 @@ REFERENCE_TEMPERATURE_K = 293.15            # 20 °C: sets ρ_ref = p₀/(R T); 
 air_step = _kernel(_src, "air_step", __name__)
 face_gradients = _kernel(_src, "face_gradients", __name__)
 carman_kozeny_bins = _kernel(_src, "carman_kozeny_bins", __name__)
+column_step = _kernel(_src, "column_step", __name__)
+_end_pressures = _kernel(_src, "end_pressures", __name__)
+_cell_gradients = _kernel(_src, "cell_gradients", __name__)
 
 
 def permeability_per_bin(c, params):
@@ -137,12 +140,31 @@ class AirColumn:
         self.face_advection_m_s = np.zeros(self.n_bins + 1)
         self.velocity_m_s = np.zeros(self.n_bins)
         self.permeability_m2 = permeability_per_bin(c, params)
+        # the area ratios the kernels scale by: ones in a tube (exact)
+        self._bin_ratio = (np.ones(self.n_bins) if self.bin_area_ratio is None
+                           else self.bin_area_ratio)
+        self._face_ratio = (np.ones(self.n_bins + 1) if self.face_area_ratio is None
+                            else self.face_area_ratio)
+        self._k_fixed_m2 = (float(params.permeability_m2) if params.permeability == "fixed"
+                            else 0.0)
 
     def density(self, p_pa):
         """Air density, kg/m³, at pressure p_pa (a float or an array) from the equation of
         state; a float stays a float (the hook asks for the top end's every refresh, where
         numpy on a scalar costs several µs)."""
         return self.rho_ref_kg_m3 * (p_pa / self.p_ref_pa) ** (1.0 / self.n_exp)
+
+    def kernel_state(self):
+        """The column's arguments of :func:`column_step` after (dt, p_bottom, c, v̄, w, has_w):
+        area ratios, K's and the air's parameters, then its seven arrays, which the kernel
+        updates in place (the hook's fused refresh, coupling/hook.py, takes the same)."""
+        p = self.params
+        return (self._bin_ratio, self._face_ratio, self._k_fixed_m2, float(p.c_floor),
+                float(p.grain_diameter_m), float(p.permeability_scale), self.h_m,
+                float(p.viscosity_pa_s), self.n_exp, self.p_ref_pa, self.rho_ref_kg_m3,
+                self.top_kind, float(self.top_p_pa), self.bot_kind, int(p.newton_iterations),
+                self.phi, self.permeability_m2, self.face_advection_m_s, self.velocity_m_s,
+                self.mass_kg_m2, self.pressure_pa, self.face_flux_kg_m2_s)
 
     def step(self, dt_s, particle_fraction, grain_velocity_m_s, face_advection_m_s=None):
         """Advance by ``dt_s`` with the new binned c and v̄ (downward positive).
@@ -152,37 +174,27 @@ class AirColumn:
         (coupling/binning.face_fluxes), which keep the air moving with the grains consistent
         with the bins' porosity changes; default: from the bin averages,
         ¼ (φ_{j−1} + φ_j)(v_{j−1} + v_j) inside and φ v of the end bin at the ends.
+        The porosity is kept ≥ 0.05 (a bin can never be solid; guards a pathological overlap
+        burst). The column's arrays are updated in place (:func:`column_step`).
         """
-        c = np.asarray(particle_fraction, dtype=float)
-        # Porosity kept ≥ 0.05: a bin can never be solid; guards a pathological overlap burst.
-        self.phi = 1.0 - np.minimum(c, PARTICLE_FRACTION_CAP)
-        self.velocity_m_s = np.asarray(grain_velocity_m_s, dtype=float)
-        self.permeability_m2 = permeability_per_bin(c, self.params)
-        if face_advection_m_s is None:
-            w = np.empty(self.n_bins + 1)
-            pv = self.phi * self.velocity_m_s
-            w[1:-1] = 0.25 * (self.phi[:-1] + self.phi[1:]) * (self.velocity_m_s[:-1]
-                                                               + self.velocity_m_s[1:])
-            w[0], w[-1] = pv[0], pv[-1]
-        else:
-            w = np.asarray(face_advection_m_s, dtype=float)
-        self.face_advection_m_s = w
-        phi, k = self.phi, self.permeability_m2
-        if self.bin_area_ratio is not None:
-            phi, k, w = phi * self.bin_area_ratio, k * self.bin_area_ratio, w * self.face_area_ratio
-        mass, p, flux = air_step(self.mass_kg_m2, phi, w,
-                                 k, float(dt_s), self.h_m,
-                                 float(self.params.viscosity_pa_s), self.n_exp, self.p_ref_pa,
-                                 self.rho_ref_kg_m3, self.top_kind, self.top_p_pa,
-                                 self.bot_kind, self.bot_p_pa,
-                                 int(self.params.newton_iterations))
-        if not mass.min() > 0.0:
+        c = np.ascontiguousarray(particle_fraction, dtype=float)
+        v = np.ascontiguousarray(grain_velocity_m_s, dtype=float)
+        has_w = face_advection_m_s is not None
+        w = (np.ascontiguousarray(face_advection_m_s, dtype=float) if has_w
+             else self.face_advection_m_s)
+        smallest = column_step(float(dt_s), float(self.bot_p_pa), c, v, w, int(has_w),
+                               *self.kernel_state())
+        self.check_mass(smallest, dt_s)
+        return self.pressure_pa
+
+    def check_mass(self, smallest_kg_m2, dt_s):
+        """Raise if a step left a bin with no air (``smallest_kg_m2`` ≤ 0, the step's smallest
+        bin mass)."""
+        if not smallest_kg_m2 > 0.0:
             raise FloatingPointError(
                 "air mass went non-positive in bins "
-                f"{np.flatnonzero(mass <= 0.0).tolist()}: time step {dt_s} s too large for "
-                "the grain motion (the grains emptied a bin of air within one step)")
-        self.mass_kg_m2, self.pressure_pa, self.face_flux_kg_m2_s = mass, p, flux
-        return p
+                f"{np.flatnonzero(self.mass_kg_m2 <= 0.0).tolist()}: time step {dt_s} s too "
+                "large for the grain motion (the grains emptied a bin of air within one step)")
 
     # -- derived quantities ---------------------------------------------------------------------
     @property
@@ -192,21 +204,10 @@ class AirColumn:
 
     def end_pressures(self):
         """(p_top_end, p_bottom_end), Pa: the fixed values at open ends, the zero-flux wall
-        extrapolation at closed ends."""
-        h = self.h_m
-        eta = self.params.viscosity_pa_s
-        if self.top_kind == OPEN:
-            p_top = self.top_p_pa
-        else:
-            # zero flux: (K/η) ∂p/∂z = φ v at the wall → p_wall = p_0 − (h/2) η φ v / K
-            g = eta * self.face_advection_m_s[0] / self.permeability_m2[0]
-            p_top = self.pressure_pa[0] - 0.5 * h * g
-        if self.bot_kind == OPEN:
-            p_bot = self.bot_p_pa
-        else:
-            g = eta * self.face_advection_m_s[-1] / self.permeability_m2[-1]
-            p_bot = self.pressure_pa[-1] + 0.5 * h * g
-        return float(p_top), float(p_bot)
+        extrapolation at closed ends (K/η) ∂p/∂z = φ v → p_wall = p_0 ∓ (h/2) η φ v / K."""
+        return _end_pressures(self.pressure_pa, self.face_advection_m_s, self.permeability_m2,
+                              self.h_m, float(self.params.viscosity_pa_s), self.top_kind,
+                              float(self.top_p_pa), self.bot_kind, float(self.bot_p_pa))
 
     def face_pressure_gradient(self):
         """∂p/∂z on the faces, Pa/m (z down)."""
@@ -215,8 +216,10 @@ class AirColumn:
 
     def cell_pressure_gradient(self):
         """∂p/∂z per bin, Pa/m: mean of its two face gradients (telescopes to the end pressures)."""
-        g = self.face_pressure_gradient()
-        return 0.5 * (g[:-1] + g[1:])
+        p_top, p_bot = self.end_pressures()
+        out = np.empty(self.n_bins)
+        _cell_gradients(self.pressure_pa, p_top, p_bot, self.h_m, out)
+        return out
 
     def superficial_air_flux_m_s(self):
         """Volume flux q_a on the faces, m/s, downward positive (mass flux / face density)."""

@@ -41,7 +41,8 @@ import numpy as np
 from coupling import _kernels_binning as _src
 from coupling.native import kernel as _kernel
 
-__all__ = ["bin_particles", "bin_particles_and_faces", "face_fluxes", "bin_averages", "split_to_particles", "bin_particles_general",
+__all__ = ["bin_particles", "bin_particles_and_faces", "face_fluxes", "bin_averages", "bin_fields",
+           "split_to_particles", "bin_particles_general",
            "split_to_particles_general", "max_two_bins", "cap_volume", "linear_hat_binning_numpy"]
 
 # The kernels' sources (and their docstrings) are in coupling/_kernels_binning.py, numba-free;
@@ -51,6 +52,7 @@ bin_particles = _kernel(_src, "bin_particles", __name__)
 bin_particles_and_faces = _kernel(_src, "bin_particles_and_faces", __name__)
 face_fluxes = _kernel(_src, "face_fluxes", __name__)
 bin_averages = _kernel(_src, "bin_averages", __name__)
+bin_fields = _kernel(_src, "bin_fields", __name__)
 split_to_particles = _kernel(_src, "split_to_particles", __name__)
 max_two_bins = _kernel(_src, "max_two_bins", __name__)
 bin_particles_general = _kernel(_src, "bin_particles_general", __name__)

@@ -62,13 +62,14 @@ from pathlib import Path
 
 import numpy as np
 
-from continuum.relations import (GRAVITY_M_S2, PARTICLE_FRACTION_CAP,
-                                 carman_kozeny_permeability, mixture_sound_speed,
+from continuum.relations import (GRAVITY_M_S2, carman_kozeny_permeability, mixture_sound_speed,
                                  pressure_diffusivity)
+from coupling import _kernels_refresh
 from coupling.air import AirColumn, permeability_per_bin
-from coupling.binning import (bin_averages, bin_particles_and_faces, bin_particles_general,
-                              max_two_bins, split_to_particles, split_to_particles_general)
-from coupling.forces import bin_force_coefficients, check_coupling_interval
+from coupling.binning import (bin_fields, bin_particles_and_faces, bin_particles_general,
+                              max_two_bins)
+from coupling.forces import check_coupling_interval
+from coupling.native import kernel as _kernel
 from coupling.instruments import Recorder
 from coupling.params import AirParams
 from coupling.slabs import SlabRecorder
@@ -83,6 +84,10 @@ FIELD_DRAG = "air_drag_b"              # (N,) drag coefficient b, N·s/m
 # per-atom fields registered by `fix couple/cfd/force/implicit` (names fixed by LIGGGHTS)
 FIELD_EXPLICIT_FORCE = "dragforce"     # (N, 3) explicit force, N
 FIELD_DRAG_COEFFICIENT = "Ksl"         # (N,) drag coefficient, N·s/m
+
+# the refresh after the binning, one compiled call (coupling/_kernels_refresh.py): the air
+# substeps, the gradients, the force coefficients and their split to the beads
+_refresh = _kernel(_kernels_refresh, "refresh", __name__)
 
 
 def native_force_available() -> bool:
@@ -231,9 +236,19 @@ class AirCoupling:
         self.n_refresh = 0
         self.last_total_force_up_n = 0.0
         self.interval_check = None
+        # the bins' fields, written in place at every refresh (bin_fields, the refresh kernel)
         self.c = np.zeros(self.n_bins)
         self.v = np.zeros(self.n_bins)
+        self.face_advection = np.zeros(self.n_bins + 1)    # (1 − c_f) v_f from the plane cuts
         self.gradient_pa_m = np.zeros(self.n_bins)
+        self._no_faces = np.zeros(self.n_bins + 1)          # face sums of the general binning
+        self._bin_ratio = (np.ones(self.n_bins) if self.bin_area_ratio is None
+                           else self.bin_area_ratio)
+        self._face_ratio = (np.ones(self.n_bins + 1) if self.face_area_ratio is None
+                            else self.face_area_ratio)
+        # per substep: the bottom end's pressure (in), the top face's mass flux and the top
+        # end's pressure after it (out; the recorder's air flux)
+        self._substeps = np.zeros((3, int(air_params.air_substeps)))
         self._slot = np.zeros(0, dtype=np.intp)
         self._lower = np.zeros(0)
         self._two_bins = None         # every bead within two bins? (chosen at the first binning)
@@ -263,8 +278,9 @@ class AirCoupling:
                                 bin_area_ratio=self.bin_area_ratio,
                                 face_area_ratio=self.face_area_ratio)
         self.column.velocity_m_s = self.v.copy()
-        if self.face_advection is not None:
+        if self._two_bins:
             self.column.face_advection_m_s = self.face_advection.copy()
+        self._substeps[0] = self.column.bot_p_pa
         probes = p.probe_depths_m if p.probe_depths_m is not None else tuple(
             self.tube_length_m * f for f in (0.25, 0.5, 0.75))
         slices = p.slice_depths_m if p.slice_depths_m is not None else (0.5 * self.tube_length_m,)
@@ -320,13 +336,16 @@ class AirCoupling:
         self._bin(engine)
         col = self.column
         n_sub = self.params.air_substeps
-        for k in range(n_sub):
-            if self.forced:
-                col.bot_p_pa = self.outlet_pressure_pa(self.last_time_s + (k + 1) * dt / n_sub)
-            col.step(dt / n_sub, self.c, self.v, self.face_advection)
-            if self.record:
-                self.recorder.accumulate(dt / n_sub, col.top_volume_flux_m_s(), self.outlet_q_m_s)
-        self._apply_forces(engine)
+        substeps = self._substeps
+        if self.forced:
+            for k in range(n_sub):
+                substeps[0, k] = self.outlet_pressure_pa(self.last_time_s + (k + 1) * dt / n_sub)
+            col.bot_p_pa = float(substeps[0, n_sub - 1])
+        self._refresh(engine, dt / n_sub, substeps)
+        if self.record:
+            for k in range(n_sub):
+                q_top = float(substeps[1, k]) / col.density(float(substeps[2, k]))
+                self.recorder.accumulate(dt / n_sub, q_top, self.outlet_q_m_s)
         self.last_time_s = float(time_s)
         self.n_refresh += 1
         if self.record and self.recorder.due(time_s):
@@ -342,9 +361,9 @@ class AirCoupling:
         # only the beads' slots come from the restored beads: the bin fields are those the
         # interrupted run binned (in a run's post_force its velocities were at t − dt/2, not
         # the restart's t), so they are kept
-        binned = (self.c, self.v, self.face_advection)
+        binned = (self.c.copy(), self.v.copy(), self.face_advection.copy())
         self._bin(engine)
-        self.c, self.v, self.face_advection = binned
+        self.c[:], self.v[:], self.face_advection[:] = binned
         self._apply_forces(engine)
 
     def finish(self, run_dir) -> dict:
@@ -361,6 +380,7 @@ class AirCoupling:
 
     # ------------------------------------------------------------------ internals
     def _bin(self, engine) -> None:
+        """Bin the beads (slots kept for the split) and write the bins' c, v̄ and w."""
         x = engine.positions()
         v = engine.velocities()
         r = engine.radii()
@@ -382,50 +402,31 @@ class AirCoupling:
                                                            self._slot, self._lower)
         else:
             vol, mom = bin_particles_general(x, v, r, self.z_top_m, self.h_m, nb)
-            area = flux = None
+            area = flux = self._no_faces
         if engine.comm is not None:
-            parts = [vol, mom] + ([area, flux] if area is not None else [])
-            summed = engine.allreduce_sum(np.concatenate(parts))
+            summed = engine.allreduce_sum(np.concatenate([vol, mom, area, flux]))
             vol, mom = summed[:nb], summed[nb:2 * nb]
-            if area is not None:
-                area, flux = summed[2 * nb:3 * nb + 1], summed[3 * nb + 1:]
-        if area is None:
-            self.c = vol / self.bin_volume_m3
-            filled = vol > 1e-9 * self.bin_volume_m3
-            self.v = np.where(filled, mom / np.where(filled, vol, 1.0), 0.0)
-            self.face_advection = None
-        else:
-            # c, v̄, and the air the grains carry through each face, (1 − c_f) v_f
-            self.c, self.v, self.face_advection = bin_averages(
-                vol, mom, area, flux, self.bin_volume_m3, self.area_m2)
-        if self.through_cone:
-            # the same sums over the cone's own bin volumes and face areas
-            self.c = self.c / self.bin_area_ratio
-            if area is not None:
-                face_area = self.area_m2 * self.face_area_ratio
-                v_face = np.where(area > 0.0, flux / np.where(area > 0.0, area, 1.0), 0.0)
-                self.face_advection = (1.0 - np.minimum(area / face_area, PARTICLE_FRACTION_CAP)) * v_face
-                # grains leaving through the aperture, per unit TUBE area (q of SPEC §1)
-                self.outlet_q_m_s = float(flux[-1]) / self.area_m2
-            else:
-                self.outlet_q_m_s = float(self.c[-1] * self.v[-1] * self.bin_area_ratio[-1])
-        else:
-            self.outlet_q_m_s = float(self.c[-1] * self.v[-1])
+            area, flux = summed[2 * nb:3 * nb + 1], summed[3 * nb + 1:]
+        self.outlet_q_m_s = bin_fields(vol, mom, area, flux, int(self._two_bins),
+                                       int(self.through_cone), self.bin_volume_m3, self.area_m2,
+                                       self._bin_ratio, self._face_ratio, self.c, self.v,
+                                       self.face_advection)
 
     def _apply_forces(self, engine) -> None:
+        """Write the force fields from the column's current state (no air step)."""
+        self._refresh(engine, 0.0, self._substeps[:, :0])
+
+    def _refresh(self, engine, dt_sub_s, substeps) -> None:
+        """``substeps.shape[1]`` air steps of ``dt_sub_s``, then the bins' gradient and each
+        bead's force coefficients into LIGGGHTS' per-atom fields: one compiled call
+        (coupling/_kernels_refresh.py). LIGGGHTS z up: F_z = −(A − B v_down) = −A − B v_z."""
         col = self.column
-        p = self.params
-        self.gradient_pa_m = col.cell_pressure_gradient()
-        a, b = bin_force_coefficients(self.c, self.v, self.gradient_pa_m, col.permeability_m2,
-                                      p.viscosity_pa_s, p.c_floor)
         out_a, out_b = self._force_fields(engine)
-        # LIGGGHTS z up: F_z = −(A − B v_down) = −A − B v_z → a_up = −A.
-        neg_a = -a
-        if self._two_bins:
-            split_to_particles(self._slot, self._lower, engine.radii(), neg_a, b, out_a, out_b)
-        else:
-            split_to_particles_general(engine.positions(), engine.radii(), self.z_top_m,
-                                       self.h_m, neg_a, b, out_a, out_b)
+        smallest = _refresh(dt_sub_s, substeps, float(col.bot_p_pa), self.c, self.v,
+                            self.face_advection, int(self._two_bins), *col.kernel_state(),
+                            self.gradient_pa_m, engine.positions(), engine.radii(), self._slot,
+                            self._lower, int(self._two_bins), self.z_top_m, out_a, out_b)
+        col.check_mass(smallest, dt_sub_s)
         if self.track_total_force:
             # what LIGGGHTS will apply now: Σ_i (a_i − b_i v_z,i) from its own per-atom arrays
             vz = engine.velocities()[:, 2]

@@ -7,9 +7,11 @@ benchmarks/coupling.py (coupled ≤ 1.5× uncoupled peak RSS). The speed is the 
 (the README's table, from benchmarks/kernels.py).
 
 What: the kernels are written once, as plain Python in numba's nopython subset, in
-``coupling/_kernels_binning.py`` and ``coupling/_kernels_air.py`` (their public names are
-imported from coupling/binning.py and coupling/air.py, as before). This module runs them two
-ways:
+``coupling/_kernels_binning.py``, ``coupling/_kernels_air.py`` and
+``coupling/_kernels_refresh.py`` (their public names are imported from coupling/binning.py,
+coupling/air.py and coupling/hook.py). A source module may call another's kernels: it names
+them in ``KERNEL_IMPORTS`` (name → source module), and its JIT copy calls that module's JIT
+copy. This module runs them two ways:
 
 1. **native** (default): numba's own AOT compiler (``numba.pycc.CC``) builds all of them,
    with the same ``njit`` options, into one CPython extension module that needs only numpy at
@@ -67,7 +69,7 @@ __all__ = ["native_enabled", "KERNEL_MODULES", "cache_dir", "build_key", "extens
            "main"]
 
 #: kernel-source modules compiled into the extension (numba-free; see module docstring)
-KERNEL_MODULES = ("coupling._kernels_binning", "coupling._kernels_air")
+KERNEL_MODULES = ("coupling._kernels_binning", "coupling._kernels_air", "coupling._kernels_refresh")
 #: modules whose constants the kernels read (frozen into the compiled code): hashed too
 KERNEL_CONSTANT_MODULES = ("continuum.relations",)
 _PREFIX = "granpipe_native_"
@@ -293,6 +295,9 @@ def _jit_module(module_name: str):
         spec.loader.exec_module(module)
         for fn_name, options in module.JIT_OPTIONS.items():
             setattr(module, fn_name, njit(cache=True, **options)(getattr(module, fn_name)))
+        # kernels it imports from another source module: that module's JIT copy's
+        for fn_name, source in getattr(module, "KERNEL_IMPORTS", {}).items():
+            setattr(module, fn_name, getattr(_jit_module(source), fn_name))
         _jit_modules[module_name] = module
         return module
 
