@@ -4,12 +4,18 @@ Prints:
 - coupled / uncoupled time per step of the plugged dense stage of the default 20 mm section
   (≈ 30k beads, same cached bed), measured INSIDE ONE RUN: the coupling (refresh and force)
   is switched on and off in alternate blocks of ``--block-steps`` steps and the median of the
-  adjacent blocks' ratios is taken. Target ≤ 1.10 with the fields refreshed every step
-  (N = 1), ≤ 1.02 at N = 10. This is the headline figure: this VM's speed wanders by tens of
-  % within seconds, which the separate runs below cannot average out;
+  adjacent blocks' ratios is taken. Target ≤ 1.02 with the fields refreshed every step
+  (N = 1), ≤ 1.005 at N = 10 (issue 17). This is the headline figure: this VM's speed wanders
+  by tens of % within seconds, which the separate runs below cannot average out. With
+  LIGGGHTS' implicit force fix (no compiled force) only the refresh can be switched inside a
+  run: the figure then leaves the force out, and no verdict is printed against the target;
 - the same ratios from separate interleaved runs (best round against best round, and the
   median of each round's own ratio), and a run with the force fix but no coupling work;
-- peak memory (max RSS of the worker process) coupled / uncoupled: target ≤ 1.5;
+- peak memory (max RSS of the worker process) coupled / uncoupled: the largest round against
+  the largest round, and the median of the rounds' own ratios; target ≤ 1.5;
+
+Every ratio is printed with the load average (1 min, ``os.getloadavg``) at the start and end
+of what it measured: on a shared machine a ratio means little without it.
 - one exact binning pass, one per-bead force split and one air solve on that bed, against a
   plain numpy linear-hat binning of the same beads.
 
@@ -21,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import tempfile
 import time
@@ -34,6 +41,20 @@ _HERE = Path(__file__).resolve().parent
 sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _HERE]
 
 
+# targets (issue 17): coupled / uncoupled time per step
+TARGET_N1, TARGET_N10 = 1.02, 1.005
+TARGET_MEMORY = 1.5
+
+
+def _load() -> float:
+    """The 1-minute load average."""
+    return os.getloadavg()[0]
+
+
+def _verdict(value, target) -> str:
+    return f"target <= {target}: {'met' if value <= target else 'NOT met'}"
+
+
 def _timed_run(cfg_mapping, run_dir, air_mapping, label):
     from dem.worker import call_in_worker
 
@@ -42,7 +63,8 @@ def _timed_run(cfg_mapping, run_dir, air_mapping, label):
                        log_files=(Path(run_dir) / "log.liggghts",))
     rate = s["particle_steps_per_s"]["static"]
     print(f"  {label:<22s} {rate:.4g} particle-steps/s, max RSS {s['memory']['max_rss_kib'] / 1024:.0f} MiB "
-          f"({time.perf_counter() - t0:.1f} s incl. start-up)", file=sys.stderr, flush=True)
+          f"({time.perf_counter() - t0:.1f} s incl. start-up; load average {_load():.1f})",
+          file=sys.stderr, flush=True)
     return s
 
 
@@ -99,6 +121,7 @@ def same_run(cfg, out, args):
     cfg["protocol"]["static_s"] = args.same_run_steps * cfg["protocol"]["flow_s"]
     for interval in (1, 10):
         run_dir = out / f"same_run_n{interval}"
+        load0 = _load()
         s = call_in_worker("coupling.benchrun:same_run_child", cfg, str(run_dir),
                            {"coupling_interval_steps": interval}, block,
                            log_files=(run_dir / "log.liggghts",))
@@ -110,12 +133,17 @@ def same_run(cfg, out, args):
         skip = 2 if interval == 1 or block % interval else 0
         r = block_ratios(clock["steps"], clock["stamps_s"], s["first_step"], block, skip=skip)
         q1, med, q3 = np.percentile(r, [25, 50, 75])
-        target = 1.10 if interval == 1 else 1.02
-        what = ("refresh and force" if s["force_switched"]
-                else "refresh only (implicit force fix: its cost is the separate-runs figure)")
-        print(f"[same run] N={interval}: coupled / uncoupled {med:.3f} ({what} switched; median "
-              f"of {r.size} pairs of {block}-step blocks, quartiles {q1:.3f}–{q3:.3f}; target "
-              f"<= {target}: {'met' if med <= target else 'NOT met'})")
+        target = TARGET_N1 if interval == 1 else TARGET_N10
+        if s["force_switched"]:
+            what, verdict = "refresh and force switched", _verdict(med, target)
+        else:
+            # LIGGGHTS' implicit fix stays on in the off blocks: only the refresh is measured
+            what = "refresh only switched: LIGGGHTS' implicit force fix stays on"
+            verdict = (f"the force's cost is NOT in this figure, so no verdict against the "
+                       f"target <= {target} (see the separate runs)")
+        print(f"[same run] N={interval}: coupled / uncoupled {med:.3f} ({what}; median of "
+              f"{r.size} pairs of {block}-step blocks, quartiles {q1:.3f}–{q3:.3f}; load average "
+              f"{load0:.1f} → {_load():.1f}; {verdict})")
 
 
 def main(argv=None):
@@ -154,11 +182,13 @@ def main(argv=None):
                ("n10", {"coupling_interval_steps": 10}, "coupled N=10"),
                ("fixes", "fixes_only", "force fix, no coupling work"))
     trials = {key: [] for key, _, _ in configs}
+    load0 = _load()
     for r in range(args.rounds):
         # every other round in reverse order: a drift of the machine's speed within a round
         # (this VM's speed wanders by tens of %) then biases no config
         for key, air, label in (configs if r % 2 == 0 else configs[::-1]):
             trials[key].append(_timed_run(cfg, out / f"{key}_{r}", air, f"{label} (round {r + 1})"))
+    load = f"load average {load0:.1f} → {_load():.1f} over the rounds"
     steps = args.steps
     n_beads = trials["n1"][0]["settled"]["n_beads"]
 
@@ -166,22 +196,24 @@ def main(argv=None):
         return min(t["memory"][what] for t in trials[key]) / steps
 
     print(f"beads: {n_beads}, {steps} steps per run, best of {args.rounds} interleaved rounds; CPU "
-          "time = user + sys of the worker over the stepping (robust to other jobs), wall alongside")
+          "time = user + sys of the worker over the stepping (robust to other jobs), wall "
+          f"alongside; {load}")
     for what in ("cpu_s", "wall_s"):
         base = per_step("uncoupled", what)
         times = [t["memory"][what] / steps for t in trials["uncoupled"]]
         print(f"[{what[:-2]}] uncoupled {base * 1e3:.3f} ms/step (rounds spread "
               f"{(max(times) / min(times) - 1) * 100:.1f} %)")
         print(f"[{what[:-2]}] the force fix with zero fields and the in-run dispatcher (no "
-              f"coupling work): {per_step('fixes', what) * 1e3:.3f} ms/step, ratio {per_step('fixes', what) / base:.3f}")
-        for key, target in (("n1", 1.10), ("n10", 1.02)):
+              f"coupling work): {per_step('fixes', what) * 1e3:.3f} ms/step, ratio "
+              f"{per_step('fixes', what) / base:.3f}; {load}")
+        for key, target in (("n1", TARGET_N1), ("n10", TARGET_N10)):
             ratio = per_step(key, what) / base
             # the same ratio within each round, where the runs are minutes apart at most
             paired = float(np.median([a["memory"][what] / b["memory"][what]
                                       for a, b in zip(trials[key], trials["uncoupled"])]))
             print(f"[{what[:-2]}] coupled {key.upper()}: {per_step(key, what) * 1e3:.3f} ms/step, "
-                  f"ratio {ratio:.3f} (target <= {target}: {'met' if ratio <= target else 'NOT met'}); "
-                  f"median of the {args.rounds} rounds' own ratios {paired:.3f}")
+                  f"ratio {ratio:.3f} ({_verdict(ratio, target)}); median of the "
+                  f"{args.rounds} rounds' own ratios {paired:.3f}; {load}")
     for key in ("n1", "n10"):
         # the hook's own time (timed inside the run) against the whole step's extra time
         walls = [t["in_run_hooks"]["wall_s"] for t in trials[key] if "in_run_hooks" in t]
@@ -195,11 +227,17 @@ def main(argv=None):
     print(f"coupled worker: numba loaded {imports.get('numba')}, pandas loaded "
           f"{imports.get('pandas')}, kernels from {imports.get('native_extension') or 'numba JIT'}; "
           f"hooks called inside LIGGGHTS' run: {runs['n1'].get('hooks_in_run')}")
-    base_mem = max(t["memory"]["max_rss_kib"] for t in trials["uncoupled"])
+    def peak_kib(key):
+        return [t["memory"]["max_rss_kib"] for t in trials[key]]
+
+    base_mem = max(peak_kib("uncoupled"))
     for key in ("n1", "n10"):
-        mem = runs[key]["memory"]["max_rss_kib"] / base_mem
-        print(f"peak memory {key.upper()}: {runs[key]['memory']['max_rss_kib'] / 1024:.0f} MiB vs "
-              f"{base_mem / 1024:.0f} MiB, ratio {mem:.3f} (target <= 1.5: {'met' if mem <= 1.5 else 'NOT met'})")
+        # the same statistic on both sides: the largest round each, and each round's own ratio
+        mem = max(peak_kib(key)) / base_mem
+        paired = float(np.median([a / b for a, b in zip(peak_kib(key), peak_kib("uncoupled"))]))
+        print(f"peak memory {key.upper()}: {max(peak_kib(key)) / 1024:.0f} MiB vs "
+              f"{base_mem / 1024:.0f} MiB (largest of {args.rounds} rounds each), ratio {mem:.3f} "
+              f"({_verdict(mem, TARGET_MEMORY)}); median of the rounds' own ratios {paired:.3f}")
     k = kernel_timings(out / "n1_0")
     print(f"kernels on {k['n_beads']} beads, {k['n_bins']} bins: exact binning {k['exact_binning_s'] * 1e3:.3f} ms, "
           f"numpy linear-hat {k['numpy_linear_hat_s'] * 1e3:.3f} ms "
