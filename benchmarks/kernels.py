@@ -1,9 +1,10 @@
 """The coupling kernels' start-up, speed and memory: AOT extension (numba.pycc) vs numba's JIT.
 
 Each case runs in a fresh ``python`` process that imports the coupling, builds a 30k-bead
-bed of random beads in a 20 mm column (38 bins) and does what the air hook does per refresh:
-bin the beads and their face fluxes, average per bin, one implicit air step, the pressure
-gradient, the force coefficients, and the split of the force to the beads. It prints:
+bed of random beads in a 20 mm column (38 bins) and does what the air hook does per refresh
+(coupling/hook.py): bin the beads and their face fluxes, average per bin, then one fused call
+for the implicit air step, the pressure gradient, the force coefficients, and the split of the
+force to the beads. It prints:
 
 - first-call latency: from the start of the process to the end of the first refresh, with
   an empty cache (AOT: the extension is built; JIT: numba compiles and writes its cache) and
@@ -50,8 +51,8 @@ if mode == "baseline":
     print(json.dumps({"first_s": time.perf_counter() - t0, **status()}))
     sys.exit(0)
 from coupling.air import AirColumn
-from coupling.binning import bin_averages, bin_particles_and_faces, split_to_particles
-from coupling.forces import bin_force_coefficients
+from coupling.binning import bin_fields, bin_particles_and_faces
+from coupling.hook import air_refresh
 from coupling.params import AirParams
 
 n, length, nb = 30_000, 20e-3, 38
@@ -60,20 +61,22 @@ rng = np.random.default_rng(1)
 x = rng.uniform(-2e-3, 2e-3, (n, 3)); x[:, 2] = rng.uniform(0.0, length, n)
 v = rng.normal(0.0, 0.01, (n, 3)); r = rng.uniform(75e-6, 100e-6, n)
 slot, lower = np.empty(n, dtype=np.intp), np.empty(n)
-field = np.zeros((n, 3)); out_b = np.zeros(n)
+out_a, out_b = np.zeros(n), np.zeros(n)
 area_m2 = np.pi * 2e-3 ** 2
-col = None
+c, vbar, w, grad = np.zeros(nb), np.zeros(nb), np.zeros(nb + 1), np.zeros(nb)
+ones = np.ones(nb + 1)
+col = substeps = None
 
 def refresh():
-    global col
+    # AirCoupling.after_steps (coupling/hook.py): the binning, bin_fields, one fused call
+    global col, substeps
     vol, mom, area, flux = bin_particles_and_faces(x, v, r, length, h, nb, slot, lower)
-    c, vbar, w = bin_averages(vol, mom, area, flux, area_m2 * h, area_m2)
+    bin_fields(vol, mom, area, flux, 1, 0, area_m2 * h, area_m2, ones[:nb], ones, c, vbar, w)
     if col is None:
         col = AirColumn(AirParams(), nb, c, bin_width_m=h)
-    col.step(1.28e-6, c, vbar, w)
-    g = col.cell_pressure_gradient()
-    a, b = bin_force_coefficients(c, vbar, g, col.permeability_m2, 1.8e-5, 0.05)
-    split_to_particles(slot, lower, r, -a, b, field[:, 2], out_b)
+        substeps = np.full((3, 1), float(col.bot_p_pa))
+    air_refresh(1.28e-6, substeps, float(col.bot_p_pa), c, vbar, w, 1, *col.kernel_state(),
+                grad, x, r, slot, lower, 1, length, out_a, out_b)
 
 refresh()
 first = time.perf_counter() - t0

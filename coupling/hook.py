@@ -12,6 +12,10 @@ Every ``coupling_interval_steps`` DEM steps :class:`AirCoupling`:
    a (N, z up) and the drag coefficient b (N·s/m) (coupling/forces.py);
 4. feeds the instruments (coupling/instruments.py).
 
+After the binning kernel, steps 2 and 3 are one compiled call (:data:`air_refresh`,
+coupling/_kernels_refresh.py) working in place on the column's and the hook's per-bin arrays,
+so a refresh costs the interpreter a handful of calls, not one per bin operation or substep.
+
 The air column runs from the top of the section (depth 0, z = z_section_top) down to the top
 of the cone (``column_bottom = "cone_top"``) or through the cone to the aperture plane
 (``"aperture"``, z = 0); its ``bin_width_m`` is adjusted to L / round(L/h) so the bins tile it
@@ -75,7 +79,7 @@ from coupling.params import AirParams
 from coupling.slabs import SlabRecorder
 
 __all__ = ["AirCoupling", "column_geometry", "column_areas", "regime_number_of",
-           "air_force_commands", "bind_air_force", "native_force_available"]
+           "air_force_commands", "bind_air_force", "native_force_available", "air_refresh"]
 
 FORCE_FIX = "air_force"
 # the compiled linear force's per-atom fields (fix ids = field names)
@@ -87,7 +91,7 @@ FIELD_DRAG_COEFFICIENT = "Ksl"         # (N,) drag coefficient, N·s/m
 
 # the refresh after the binning, one compiled call (coupling/_kernels_refresh.py): the air
 # substeps, the gradients, the force coefficients and their split to the beads
-_refresh = _kernel(_kernels_refresh, "refresh", __name__)
+air_refresh = _kernel(_kernels_refresh, "refresh", __name__)
 
 
 def native_force_available() -> bool:
@@ -333,7 +337,7 @@ class AirCoupling:
         dt = float(time_s) - self.last_time_s
         if dt <= 0.0:
             return
-        self._bin(engine)
+        x, r = self._bin(engine)
         col = self.column
         n_sub = self.params.air_substeps
         substeps = self._substeps
@@ -341,7 +345,7 @@ class AirCoupling:
             for k in range(n_sub):
                 substeps[0, k] = self.outlet_pressure_pa(self.last_time_s + (k + 1) * dt / n_sub)
             col.bot_p_pa = float(substeps[0, n_sub - 1])
-        self._refresh(engine, dt / n_sub, substeps)
+        self._refresh(engine, dt / n_sub, substeps, x, r)
         if self.record:
             for k in range(n_sub):
                 q_top = float(substeps[1, k]) / col.density(float(substeps[2, k]))
@@ -379,8 +383,9 @@ class AirCoupling:
         return summary
 
     # ------------------------------------------------------------------ internals
-    def _bin(self, engine) -> None:
-        """Bin the beads (slots kept for the split) and write the bins' c, v̄ and w."""
+    def _bin(self, engine):
+        """Bin the beads (slots kept for the split) and write the bins' c, v̄ and w; returns
+        the engine's views of the positions and radii (the split's)."""
         x = engine.positions()
         v = engine.velocities()
         r = engine.radii()
@@ -411,20 +416,21 @@ class AirCoupling:
                                        int(self.through_cone), self.bin_volume_m3, self.area_m2,
                                        self._bin_ratio, self._face_ratio, self.c, self.v,
                                        self.face_advection)
+        return x, r
 
     def _apply_forces(self, engine) -> None:
         """Write the force fields from the column's current state (no air step)."""
-        self._refresh(engine, 0.0, self._substeps[:, :0])
+        self._refresh(engine, 0.0, self._substeps[:, :0], engine.positions(), engine.radii())
 
-    def _refresh(self, engine, dt_sub_s, substeps) -> None:
+    def _refresh(self, engine, dt_sub_s, substeps, x, r) -> None:
         """``substeps.shape[1]`` air steps of ``dt_sub_s``, then the bins' gradient and each
         bead's force coefficients into LIGGGHTS' per-atom fields: one compiled call
         (coupling/_kernels_refresh.py). LIGGGHTS z up: F_z = −(A − B v_down) = −A − B v_z."""
         col = self.column
         out_a, out_b = self._force_fields(engine)
-        smallest = _refresh(dt_sub_s, substeps, float(col.bot_p_pa), self.c, self.v,
+        smallest = air_refresh(dt_sub_s, substeps, float(col.bot_p_pa), self.c, self.v,
                             self.face_advection, int(self._two_bins), *col.kernel_state(),
-                            self.gradient_pa_m, engine.positions(), engine.radii(), self._slot,
+                            self.gradient_pa_m, x, r, self._slot,
                             self._lower, int(self._two_bins), self.z_top_m, out_a, out_b)
         col.check_mass(smallest, dt_sub_s)
         if self.track_total_force:

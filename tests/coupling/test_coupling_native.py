@@ -175,12 +175,14 @@ _WORKER_SEQUENCE = textwrap.dedent("""
     import coupling.hook, coupling.instruments, coupling.params
     import numpy as np
     from coupling.air import AirColumn
-    from coupling.binning import (bin_particles_and_faces, bin_particles_general, max_two_bins,
-                                  split_to_particles, split_to_particles_general)
-    from coupling.forces import bin_force_coefficients, check_coupling_interval
+    from coupling.binning import (bin_fields, bin_particles_and_faces, bin_particles_general,
+                                  max_two_bins)
+    from coupling.forces import check_coupling_interval
+    from coupling.hook import air_refresh
     from coupling.params import AirParams
 
-    # AirCoupling's per-refresh sequence (_bin, AirColumn.step, _apply_forces) on 30k beads
+    # AirCoupling's per-refresh sequence (_bin, then one fused air_refresh) on 30k beads, and
+    # the general binning's (beads larger than a bin)
     rng = np.random.default_rng(1)
     n, length, nb = 30000, 20e-3, 38
     h, area = length / nb, np.pi * 2.5e-3 ** 2
@@ -188,24 +190,23 @@ _WORKER_SEQUENCE = textwrap.dedent("""
     v = rng.normal(0, 0.05, (n, 3)); r = rng.uniform(75e-6, 100e-6, n)
     force = np.zeros((n, 3)); ksl = np.zeros(n)
     slot, lower = np.empty(n, dtype=np.intp), np.empty(n)
+    c, vbar, w, grad, ones = np.zeros(nb), np.zeros(nb), np.zeros(nb + 1), np.zeros(nb), np.ones(nb + 1)
     params = AirParams()
     col = None
     for step in range(5):
         assert max_two_bins(r, h)
         vol, mom, a_face, f_face = bin_particles_and_faces(x, v, r, length, h, nb, slot, lower)
-        c = vol / (area * h)
-        vbar = np.where(vol > 0, mom / np.where(vol > 0, vol, 1), 0)
-        w = (1 - np.minimum(a_face / area, 0.95)) * np.where(a_face > 0, f_face / np.where(a_face > 0, a_face, 1), 0)
+        bin_fields(vol, mom, a_face, f_face, 1, 0, area * h, area, ones[:nb], ones, c, vbar, w)
         if col is None:
             col = AirColumn(params, nb, c, bin_width_m=h)
             check_coupling_interval(c, col.permeability_m2, params.viscosity_pa_s, 1e-6, 1)
+        substeps = np.full((3, 1), col.bot_p_pa)
+        for two, out_a in ((1, force[:, 2]), (0, force[:, 2].copy())):
+            assert air_refresh(1e-6, substeps, col.bot_p_pa, c, vbar, w, 1, *col.kernel_state(),
+                               grad, x, r, slot, lower, two, length, out_a, ksl) > 0
         col.step(1e-6, c, vbar, w)
-        col.top_volume_flux_m_s(); col.superficial_air_flux_m_s()
-        a, b = bin_force_coefficients(c, vbar, col.cell_pressure_gradient(), col.permeability_m2,
-                                      params.viscosity_pa_s, params.c_floor)
-        split_to_particles(slot, lower, r, -a, b, force[:, 2], ksl)
+        col.top_volume_flux_m_s(); col.superficial_air_flux_m_s(); col.cell_pressure_gradient()
         vol_g, mom_g = bin_particles_general(x, v, r, length, h, nb)
-        split_to_particles_general(x, r, length, h, -a, b, force[:, 2], ksl)
         x[:, 2] -= v[:, 2] * 1e-6
     print(json.dumps({"numba": "numba" in sys.modules, "llvmlite": "llvmlite" in sys.modules,
                       "force_n": float(np.sum(force[:, 2]))}))
