@@ -73,8 +73,8 @@ from coupling.air import AirColumn, permeability_per_bin
 from coupling.binning import (bin_fields, bin_particles_and_faces, bin_particles_general,
                               max_two_bins)
 from coupling.forces import check_coupling_interval
-from coupling.native import kernel as _kernel
 from coupling.instruments import Recorder
+from coupling.native import kernel as _kernel
 from coupling.params import AirParams
 from coupling.slabs import SlabRecorder
 
@@ -245,7 +245,7 @@ class AirCoupling:
         self.v = np.zeros(self.n_bins)
         self.face_advection = np.zeros(self.n_bins + 1)    # (1 − c_f) v_f from the plane cuts
         self.gradient_pa_m = np.zeros(self.n_bins)
-        self._no_faces = np.zeros(self.n_bins + 1)          # face sums of the general binning
+        self._no_faces = np.zeros(self.n_bins + 1)          # the general binning has no face sums
         self._bin_ratio = (np.ones(self.n_bins) if self.bin_area_ratio is None
                            else self.bin_area_ratio)
         self._face_ratio = (np.ones(self.n_bins + 1) if self.face_area_ratio is None
@@ -429,9 +429,9 @@ class AirCoupling:
         col = self.column
         out_a, out_b = self._force_fields(engine)
         smallest = air_refresh(dt_sub_s, substeps, float(col.bot_p_pa), self.c, self.v,
-                            self.face_advection, int(self._two_bins), *col.kernel_state(),
-                            self.gradient_pa_m, x, r, self._slot,
-                            self._lower, int(self._two_bins), self.z_top_m, out_a, out_b)
+                               self.face_advection, int(self._two_bins), *col.kernel_state(),
+                               self.gradient_pa_m, x, r, self._slot, self._lower,
+                               int(self._two_bins), self.z_top_m, out_a, out_b)
         col.check_mass(smallest, dt_sub_s)
         if self.track_total_force:
             # what LIGGGHTS will apply now: Σ_i (a_i − b_i v_z,i) from its own per-atom arrays
