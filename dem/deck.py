@@ -53,7 +53,7 @@ from dem.geometry import (SectionLayout, cone_frustum_mesh, cone_height_m, cone_
                           disc_mesh, write_stl)
 
 __all__ = ["Deck", "build_deck", "section_layout", "check_column_fits", "bead_count", "CONE_FILE", "PLUG_FILE",
-           "GRAVITY_FIX", "GRAVITY_M_S2"]
+           "GRAVITY_FIX", "GRAVITY_M_S2", "balanced_window_shift", "slab_counts"]
 
 CONE_FILE = "cone.stl"
 GRAVITY_FIX = "gravi"      # the deck's `fix gravity`, GRAVITY_M_S2 along −z (a hook may fold it into its force)
@@ -63,6 +63,10 @@ SETTLED_DUMP = "settled.dump"
 # bulk, but never faster than MAX_SURFACE_SPEED_M_S (a third of √(2 g d̄) ≈ 0.06 m/s, the speed
 # of a bead that has fallen one diameter: beads still raining from the fill are excluded)
 SURFACE_SPEED_FACTOR = 10.0
+# MPI balance (Deck.balance_shift_m): a bead in the cone costs its own pair work plus its
+# share of the cone (and plug) mesh wall's, which only the lowest rank does: counted as
+# 1 + this many beads (the mesh wall's measured cost spread over the cone's beads, README)
+CONE_BEAD_EXTRA_COST = 2.0
 MAX_SURFACE_SPEED_M_S = 0.02
 
 
@@ -155,6 +159,9 @@ class Deck:
     settle_ceiling_m: float = 0.0      # … and no bead above this one (nothing still falling)
     settle_top_velocity_m_s: float = 0.0   # … and the top layer's rms speed below this
     tighten: tuple = ()                # after settling: box top down to the column + headroom
+    box_top_floor_m: float = 0.0       # … never below this (column + headroom) …
+    box_top_bead_margin_m: float = 0.0  # … nor below the highest bead plus this
+    window_keep_m: tuple = ()          # (z_lo, z_hi, margin): what the periodic z window holds
     flow_thermo: tuple = ()            # after settling: thermo without the settle computes
     close: tuple = ()                  # the arch that blocks the outlet (the blocked stage)
     arch_zone: tuple = ()              # (radius, z_lo, z_hi) m of the arch's region
@@ -165,6 +172,35 @@ class Deck:
         return (vrms_bulk_m_s < float(f"{self.settle_velocity_m_s:.6g}")
                 and vrms_top_m_s < float(f"{self.settle_top_velocity_m_s:.6g}")
                 and z_max_m < float(f"{self.settle_ceiling_m:.10g}"))
+
+    def box_top_m(self, z_max_m: float) -> float:
+        """The box top :attr:`tighten` chooses for a bed whose highest bead is at ``z_max_m``."""
+        return max(z_max_m + self.box_top_bead_margin_m, self.box_top_floor_m)
+
+    def balance_shift_m(self, z_m, n_slabs: int) -> float:
+        """The window shift for :meth:`tighten_shifted` that balances the beads at heights
+        ``z_m`` (all of them, every rank's) over ``n_slabs`` ranks along z
+        (:func:`balanced_window_shift`); 0 for one rank."""
+        import numpy as np
+
+        z = np.asarray(z_m, float)
+        if n_slabs <= 1 or z.size == 0:
+            return 0.0
+        keep_lo, keep_hi, margin = self.window_keep_m
+        lo, hi = self.layout.z_box_bottom_m, self.box_top_m(float(z.max()))
+        keep_hi = max(keep_hi, float(z.max()) + margin)
+        weights = 1.0 + CONE_BEAD_EXTRA_COST * (z < self.layout.z_cone_top_m)
+        return balanced_window_shift(z, lo, hi, n_slabs, keep_hi - hi, keep_lo - lo, weights)
+
+    def tighten_shifted(self, shift_m: float) -> list[str]:
+        """:attr:`tighten`, with the periodic z window then moved up by ``shift_m`` (both
+        bounds, so the period is unchanged; see :func:`balanced_window_shift`). A shift of 0
+        returns :attr:`tighten` itself, command for command."""
+        if shift_m == 0.0:
+            return list(self.tighten)
+        lo = self.layout.z_box_bottom_m + shift_m
+        return [*self.tighten[:-1], f"variable box_hi equal v_box_top{shift_m:+.10g}",
+                f"change_box all z final {lo:.10g} ${{box_hi}} units box"]
 
     def restart_header(self, restart_path: str) -> list[str]:
         """Header for a run from a cached settled packing (LIGGGHTS-NOTES: after read_restart
@@ -237,6 +273,49 @@ class Deck:
         (directory / "snapshots").mkdir(exist_ok=True)
         write_meshes(self.layout, directory, self._mesh_segments)
         return atomic_write_text(directory / "deck.liggghts", self.text())
+
+
+def slab_counts(z_m, z_lo_m: float, period_m: float, n_slabs: int, weights=None) -> "np.ndarray":
+    """Beads (or their ``weights``) in each of ``n_slabs`` equal slabs of the periodic z window
+    [z_lo, z_lo + period), positions wrapped into it as LIGGGHTS would. Shapes: z_m, weights
+    (n,) → (n_slabs,)."""
+    import numpy as np
+
+    u = np.mod(np.asarray(z_m, float) - z_lo_m, period_m) / period_m
+    k = np.minimum((u * n_slabs).astype(np.int64), n_slabs - 1)
+    return np.bincount(k, weights=weights, minlength=n_slabs)
+
+
+def balanced_window_shift(z_m, z_lo_m: float, z_hi_m: float, n_slabs: int,
+                          shift_min_m: float, shift_max_m: float, weights=None,
+                          n_candidates: int = 401) -> float:
+    """Shift of the periodic z window [z_lo, z_hi] that balances the beads (their ``weights``,
+    default 1 each) over ``n_slabs`` uniform slabs (the ranks of ``processors 1 1 n_slabs``).
+
+    LIGGGHTS 3.8 splits the box into equal slabs and has no ``balance`` command, while the
+    beads fill neither the drop gap below the aperture nor the headroom above the column,
+    and the cone holds few. Moving the whole window by s, [z_lo + s, z_hi + s], keeps the
+    period (and so the recycling: a bead still wraps after the same fall) and moves every cut:
+    with the walls and the bed kept inside the window (``shift_min_m`` ≤ s ≤
+    ``shift_max_m``, from :attr:`Deck.window_keep_m`), the dynamics are those of the unshifted
+    window, up to floating-point order; only beads in flight through the gap or the headroom
+    are represented at the other end. Returns the candidate s (``n_candidates`` evenly over
+    the allowed range, and 0) with the smallest largest slab load, the smallest ``|s|`` among
+    ties; 0 for one slab or an empty range.
+    """
+    import numpy as np
+
+    if n_slabs <= 1 or not shift_min_m < shift_max_m:
+        return 0.0
+    period = z_hi_m - z_lo_m
+    candidates = np.append(np.linspace(shift_min_m, shift_max_m, n_candidates), 0.0)
+    candidates = candidates[np.argsort(np.abs(candidates), kind="stable")]
+    best, best_max = 0.0, None
+    for s in candidates:
+        m = float(slab_counts(z_m, z_lo_m + s, period, n_slabs, weights).max())
+        if best_max is None or m < best_max * (1.0 - 1e-12):
+            best, best_max = float(s), m
+    return best
 
 
 def write_meshes(layout: SectionLayout, directory, n_segments: int = 48) -> None:
@@ -417,6 +496,11 @@ def build_deck(cfg: SectionConfig, mesh_dir: str = ".") -> Deck:
                'if "${box_top_beads} > ${box_top_column}" then '
                '"variable box_top equal ${box_top_beads}" else "variable box_top equal ${box_top_column}"',
                f"change_box all z final {layout.z_box_bottom_m:.10g} ${{box_top}} units box"]
+    # The periodic window may move (MPI balance, Deck.tighten_shifted) as long as it holds the
+    # walls and the arch zone at the bottom, the air column and the bed at the top, each a
+    # neighbour cutoff (d_max + skin) inside, so no wall or column bead meets the boundary.
+    cutoff = d_max + skin
+    window_keep = (min(layout.plug_z_m, -0.5 * d_max) - cutoff, layout.z_section_top_m + cutoff, cutoff)
     tube = f"fix tube all wall/gran {models} primitive type 2 zcylinder {g.tube_radius_m:.10g} 0.0 0.0"
     static_begin, static_end = [], []
     if p.wall_shear_m_s > 0:
@@ -435,7 +519,8 @@ def build_deck(cfg: SectionConfig, mesh_dir: str = ".") -> Deck:
         settle_velocity_m_s=p.settle_velocity_m_s,
         static_steps=int(round(p.static_s / dt)), flow_steps=int(round(p.flow_s / dt)),
         blocked_steps=int(round(p.blocked_s / dt)), close=tuple(close_), tighten=tuple(tighten),
-        flow_thermo=tuple(flow_thermo), arch_zone=arch_zone,
+        flow_thermo=tuple(flow_thermo), arch_zone=arch_zone, window_keep_m=window_keep,
+        box_top_floor_m=layout.z_section_top_m + g.headroom_m, box_top_bead_margin_m=d_max,
         flow_chunk_steps=_steps(o.snapshot_interval_s or p.flow_s or dt, dt),
         dt_s=dt, n_beads=n, layout=layout, _mesh_segments=g.mesh_segments,
         cohesion_on=tuple(cohesion_on), settle_finish=tuple(settle_finish), bulk_top_m=bulk_top, settle_ceiling_m=settle_ceiling,

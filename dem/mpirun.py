@@ -8,8 +8,13 @@ Every rank opens LIGGGHTS on ``MPI.COMM_WORLD`` (``lammps_open`` with the mpi4py
 communicator, dem/library.py) and runs :func:`dem.run.run_section_inprocess` — or, with
 checkpoints, the same function with ``checkpoint_every_s`` — with ``comm`` set. The deck
 says ``processors 1 1 *`` (``protocol.processors_z`` ranks along z, default all), so each rank
-owns a slab of the tube; there is no ``balance`` command in LIGGGHTS 3.8.0, hence slabs of
-equal height (the box is kept tight around the beads by the deck). The air coupling
+owns a slab of the tube; there is no ``balance`` command in LIGGGHTS 3.8.0 (and
+``processors`` only chooses the grid, never where it cuts), hence slabs of equal height. To
+give the ranks equal work anyway, dem/run.py moves the periodic z window after settling
+(:meth:`dem.deck.Deck.balance_shift_m`): same period, so the same recycling and physics, but
+cuts where the settled bed's beads (a bead in the cone counted with the mesh wall's extra
+cost) split evenly; ``summary.json`` records ``beads_per_rank`` and ``window_shift_m``
+(``GRANPIPE_MPI_BALANCE=0``: the unshifted box, for comparisons). The air coupling
 (coupling/hook.py) bins each rank's own beads and sums the bins with ``Allreduce`` before
 solving the (tiny, replicated) 1D air column, then applies forces to its own beads: identical
 physics to a serial run, up to floating-point summation order.

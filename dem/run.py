@@ -74,13 +74,14 @@ from dem.output import (atomic_write_json, atomic_write_text, superficial_veloci
                         write_flow_csv, write_pvd, write_vtu_snapshot)
 
 __all__ = ["run_section_inprocess", "default_cache_dir", "packing_fraction_slab",
-           "column_top_m", "SettleError", "BlowUpError", "DECK_VERSION"]
+           "column_top_m", "SettleError", "BlowUpError", "DECK_VERSION", "MPI_BALANCE_ENV"]
 
 DECK_VERSION = 6            # bump when deck generation changes what a packing looks like
 BLOWUP_SPEED_M_S = 20.0     # a granular column under gravity never gets near this
 BLOWUP_CHECK_STEPS = 50     # a blow-up does not heal: checking every 50 steps catches it
 IN_RUN_ENV = "GRANPIPE_IN_RUN"   # "0": drive in_run hooks with `run N` chunks anyway (comparisons)
 RUN_TIMEOUT_ENV = "GRANPIPE_RUN_TIMEOUT_S"   # default wall-time limit of an in-process run
+MPI_BALANCE_ENV = "GRANPIPE_MPI_BALANCE"     # "0": equal slabs of the unshifted box (comparisons)
 HARD_LIMIT_GRACE_S = 60.0        # then faulthandler ends a run stuck inside one LIGGGHTS call
 
 
@@ -558,11 +559,19 @@ def run_section_inprocess(cfg: SectionConfig, run_dir, *, cache_dir=None, use_ca
             if rank0:
                 files.atomic_save_npz(run_dir / "settled.npz", ids=ids, positions_m=x, radii_m=r,
                                       time_s=engine.time_s)
-            engine.commands(deck.tighten)
+            # on several ranks the periodic window moves so the equal slabs hold equal
+            # numbers of beads (Deck.balance_shift_m; 0, the same commands, on one rank)
+            shift = 0.0
+            if nprocs > 1 and os.environ.get(MPI_BALANCE_ENV, "1") != "0":
+                shift = deck.balance_shift_m(x[:, 2], nprocs)
+            if comm is not None:
+                shift = comm.bcast(shift, root=0)
+            engine.commands(deck.tighten_shifted(shift))
             engine.commands(deck.flow_thermo)
             if comm is not None:
                 engine.run(0, pre=True)          # re-decompose the tightened box
                 summary["beads_per_rank"] = [int(n) for n in comm.allgather(engine.nlocal)]
+                summary["window_shift_m"] = shift
             # hooks' commands, once, before the first stage they are active in; the in-run
             # callback's fix first (the resume path re-creates it in the same place)
             if use_in_run:

@@ -139,3 +139,41 @@ def test_deck_written_with_meshes(tmp_path):
     assert np.hypot(cone.points[:, 0], cone.points[:, 1]).max() == pytest.approx(1.5e-3, rel=1e-5)
     assert (tmp_path / "plug.stl").exists()
     assert not list(tmp_path.glob(".*tmp*"))
+
+
+def test_window_shift_balances_slabs_and_keeps_the_period():
+    """MPI balance (Deck.balance_shift_m): the periodic window moves, its period does not,
+    and the equal slabs then hold equal loads, within the range that keeps walls and bed in."""
+    from dem.deck import balanced_window_shift, slab_counts
+
+    rng = np.random.default_rng(1)
+    z = rng.uniform(0.0, 10.0, 4000)                    # a "bed" on [0, 10] in a box [-2, 13]
+    s = balanced_window_shift(z, -2.0, 13.0, 2, -1.0, 1.5)
+    assert s == pytest.approx(np.median(z) - 5.5, abs=0.01)      # the cut at the median
+    n = slab_counts(z, -2.0 + s, 15.0, 2)
+    assert abs(n[0] - n[1]) <= 20 and n.sum() == z.size
+    assert balanced_window_shift(z, -2.0, 13.0, 2, 0.2, 1.5) == 0.0       # 0, the serial window, is always allowed
+    assert balanced_window_shift(z, -2.0, 13.0, 2, -2.0, -0.8) == pytest.approx(-0.8)   # clipped
+    assert balanced_window_shift(z, -2.0, 13.0, 1, -1.0, 1.5) == 0.0                    # one rank
+    # weights: beads below z = 1 costing 3 each move the cut down
+    w = 1.0 + 2.0 * (z < 1.0)
+    assert balanced_window_shift(z, -2.0, 13.0, 2, -1.0, 1.5, w) < s
+    # positions wrap into the window as LIGGGHTS would
+    assert list(slab_counts([13.5, -2.5], -2.0, 15.0, 2)) == [1, 1]
+
+
+def test_tighten_unshifted_is_the_serial_deck():
+    """One rank never shifts: the same commands, so serial runs stay bit for bit."""
+    deck = build_deck(_cfg())
+    assert deck.tighten_shifted(0.0) == list(deck.tighten)
+    shifted = deck.tighten_shifted(2.5e-4)
+    assert shifted[:-1] == [*deck.tighten[:-1], "variable box_hi equal v_box_top+0.00025"]
+    lo = deck.layout.z_box_bottom_m + 2.5e-4
+    assert shifted[-1] == f"change_box all z final {lo:.10g} ${{box_hi}} units box"
+    assert deck.balance_shift_m(np.linspace(0.0, 0.02, 100), 1) == 0.0
+    # the allowed range keeps the walls (plug, arch zone) and the air column inside the window
+    keep_lo, keep_hi, margin = deck.window_keep_m
+    assert keep_lo < min(deck.layout.plug_z_m, deck.arch_zone[1]) and keep_hi > deck.layout.z_section_top_m
+    z = np.random.default_rng(2).uniform(0.0, deck.layout.z_section_top_m, 3000)
+    s = deck.balance_shift_m(z, 2)
+    assert keep_hi - deck.box_top_m(z.max()) <= s <= keep_lo - deck.layout.z_box_bottom_m
