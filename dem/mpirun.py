@@ -25,6 +25,9 @@ the job never hangs with one rank dead. The parent sees the ``mpirun`` exit stat
 :class:`dem.worker.EngineError` with the ``ERROR:`` line and the tails of the LIGGGHTS log,
 screen and ``mpirun.out`` (all ranks' stdout/stderr).
 
+Priority: mpirun's session gets the caller's autogroup nice value (:func:`keep_autogroup_nice`),
+so the ranks run at the priority of the process that launched them.
+
 Signals: mpirun runs in its own session (a Ctrl-C in the terminal reaches the parent only,
 which then stops the job), behind an exec wrapper that sets ``PR_SET_PDEATHSIG`` = SIGTERM
 (:func:`die_with_parent`), so even a SIGKILLed parent takes mpirun and its ranks with it; an
@@ -80,6 +83,31 @@ def die_with_parent(cmd: list[str]) -> list[str]:
     return [sys.executable, "-c", _DIE_WITH_PARENT, str(os.getpid())] + list(cmd)
 
 
+def autogroup_nice(pid="self") -> int | None:
+    """The nice value of ``pid``'s scheduler autogroup (Linux ``/proc/PID/autogroup``); None
+    without autogroups."""
+    try:
+        return int(Path(f"/proc/{pid}/autogroup").read_text().split("nice")[1])
+    except (OSError, IndexError, ValueError):
+        return None
+
+
+def keep_autogroup_nice(pid: int) -> None:
+    """Give the new session of ``pid`` this process's autogroup nice value.
+
+    With autogroup scheduling (Linux) every session is one scheduling group, and a new one
+    starts at nice 0: mpirun's own session (for signals, above) would otherwise run the ranks
+    at a priority the caller never chose, above a niced batch or below a prioritised one.
+    Best effort: without autogroups or the permission, nothing changes."""
+    mine = autogroup_nice()
+    if mine is None or mine == autogroup_nice(pid):
+        return
+    try:
+        Path(f"/proc/{pid}/autogroup").write_text(str(mine))
+    except OSError:
+        pass
+
+
 def run_section_mpi(cfg, run_dir, *, np: int, cache_dir=None, use_cache: bool = True,
                     extra_commands=(), setup: str | None = None, setup_kwargs=None, hook_paths=(),
                     timeout_s=None, resume: bool = False,
@@ -125,6 +153,7 @@ def run_section_mpi(cfg, run_dir, *, np: int, cache_dir=None, use_cache: bool = 
     with open(run_dir / MPIRUN_OUT, "wb") as out:
         proc = subprocess.Popen(die_with_parent(mpirun_command(np, run_dir)), stdout=out,
                                 stderr=subprocess.STDOUT, start_new_session=True)
+        keep_autogroup_nice(proc.pid)
         try:
             rc = proc.wait(timeout=timeout_s)
         except subprocess.TimeoutExpired:

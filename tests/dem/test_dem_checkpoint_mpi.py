@@ -77,3 +77,21 @@ def test_np2_matches_np1_from_the_same_bed(tmp_path):
     assert m1 > 5 * bead_kg                                  # beads did leave
     assert abs(m1 - m2) <= 3 * bead_kg
     assert json.loads((tmp_path / "np2" / "summary.json").read_text())["air"]["n_refresh"] == s1["air"]["n_refresh"]
+
+
+def test_mpirun_session_keeps_the_callers_autogroup_nice():
+    """mpirun's own session is a new autogroup (nice 0): it gets the caller's nice instead."""
+    import subprocess
+    import sys
+
+    from dem.mpirun import autogroup_nice, keep_autogroup_nice
+
+    mine = autogroup_nice()           # None without autogroups: then nothing to keep
+    child = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"],
+                             start_new_session=True)
+    try:
+        keep_autogroup_nice(child.pid)           # never raises
+        assert autogroup_nice(child.pid) == mine
+    finally:
+        child.kill()
+        child.wait()
