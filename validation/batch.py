@@ -44,7 +44,9 @@ per worker, as many workers as cores) or on any scheduler given by address. The 
 the section through the one launcher (:func:`validation.sections.run_section`) — in a fresh
 child interpreter or, for ``run.np > 1``, under ``mpirun`` (:mod:`dem.mpirun`): a LIGGGHTS crash, ``exit(1)`` or
 segfault kills that child only, and the task records the ``ERROR:`` line and log tail in the
-run's ``status.json``. Nothing an engine does can fail another run.
+run's ``status.json``. Nothing an engine does can fail another run. Runs are submitted
+longest first (:func:`expected_cost`: beads × steps / ranks), so a long run never starts last
+while the other workers idle; a task imports the analysis in a thread while its engine runs.
 
 Files of a run directory written by this module (atomically, temp file + ``os.replace``):
 ``run.json`` (overrides, options, resolved config, hash), ``status.json`` (state
@@ -534,6 +536,28 @@ class _ProgressFile:
             _write_json(self.path, dict(record, wall_clock=_now()))
 
 
+def expected_cost(spec: RunSpec) -> float:
+    """A run's expected wall time, up to a constant: beads × simulated steps (the settling's
+    minimum included) / ranks. Orders a batch longest first, so the last runs to start are
+    the short ones and no worker idles long at the end waiting for a long one."""
+    from dem.deck import bead_count
+
+    from .sections import config_from_mapping
+    cfg = config_from_mapping(spec.config)
+    p = cfg.protocol
+    steps = (p.settle_min_s + p.static_s + p.flow_s + p.blocked_s) / cfg.timestep_s
+    return bead_count(cfg) * steps / max(1, spec.np)
+
+
+def _import_analysis() -> None:
+    """Import what :func:`analyse_run` needs (closure, fronts, the twin and its report: seconds
+    in a fresh worker), in a thread while the engine runs in its child process."""
+    try:
+        from . import analysis, twin, twin_report  # noqa: F401
+    except Exception:  # noqa: BLE001 — the analysis itself reports any real problem later
+        pass
+
+
 def execute_run(spec: dict, out_dir: str, cache_dir: str | None, analyse: bool = True,
                 retry_failed: bool = False) -> dict:
     """Compute one run of a batch (the Dask task). Never raises for engine failures.
@@ -584,6 +608,11 @@ def execute_run(spec: dict, out_dir: str, cache_dir: str | None, analyse: bool =
                   "label": spec.get("label")}
         _write_json(run_dir / STATUS, status)
         t0 = time.perf_counter()
+        if analyse:
+            # the worker waits on the engine's child process: import the analysis meanwhile
+            import threading
+            threading.Thread(target=_import_analysis, name="granpipe-import-analysis",
+                             daemon=True).start()
         cfg = config_from_mapping(spec["config"])
         progress = _ProgressFile(run_dir)
         try:
@@ -602,7 +631,8 @@ def execute_run(spec: dict, out_dir: str, cache_dir: str | None, analyse: bool =
                         extra_commands=tuple(opts.get("extra_commands", ())),
                         progress=None if how.mode == "mpi" else progress)
         except (EngineError, ParameterError, Exception) as err:  # noqa: BLE001 — record, never raise
-            status.update({"state": "failed", "finished": _now(), "wall_s": time.perf_counter() - t0,
+            status.update({"state": "failed", "finished": _now(), "finished_epoch_s": time.time(),
+                           "wall_s": time.perf_counter() - t0,
                            "error_type": type(err).__name__,
                            "error": str(err).splitlines()[0] if str(err) else type(err).__name__,
                            "error_line": getattr(err, "error_line", None),
@@ -616,7 +646,8 @@ def execute_run(spec: dict, out_dir: str, cache_dir: str | None, analyse: bool =
         metrics = analyse_run(run_dir) if analyse else {}
         _write_json(run_dir / RESULT, {"config_hash": h, "summary_sha256": _sha256_file(run_dir / "summary.json"),
                                        "metrics": metrics, "batch_wall_s": wall, "finished": _now()})
-        status.update({"state": "done", "finished": _now(), "wall_s": wall})
+        status.update({"state": "done", "finished": _now(), "finished_epoch_s": time.time(),
+                       "wall_s": wall})
         _write_json(run_dir / STATUS, status)
         return {"dirname": spec["dirname"], "state": "done", "wall_s": wall}
 
@@ -851,13 +882,16 @@ def _run_batch_locked(sweep, out_dir, scheduler, workers, retry_failed, stream, 
             from distributed import as_completed
             n_workers = max(1, len(client.scheduler_info().get("workers", {})))
             futures = {}
-            for r in todo:
+            # longest first (expected_cost): Dask starts the highest priority first
+            order = sorted(todo, key=expected_cost, reverse=True)
+            for rank, r in enumerate(order):
                 fut = client.submit(execute_run, r.to_dict(), str(out_dir), str(cache_dir),
                                     sweep.analyse, retry_failed,
                                     # unique per submission: a scheduler must never hand back an
                                     # older batch's result for the same run
                                     key=f"granpipe-run-{r.config_hash}-{uuid.uuid4().hex[:8]}",
-                                    pure=False, resources={"cores": r.np} if mpi else None)
+                                    pure=False, resources={"cores": r.np} if mpi else None,
+                                    priority=len(order) - rank)
                 futures[fut] = r
             pending = set(futures)
             run_walls, first_seen = [], {}
