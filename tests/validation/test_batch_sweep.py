@@ -191,3 +191,20 @@ def test_mpi_run_wider_than_the_local_cluster_is_refused_before_anything_runs(tm
     with pytest.raises(ParameterError, match=r"runs\[1\]\.run\.np"):
         run_batch(sw, tmp_path / "b", workers=2)
     assert not any((tmp_path / "b").glob("run-*"))          # no run was started
+
+
+def test_runs_are_ordered_longest_first_by_expected_cost():
+    """The batch submits the runs in order of expected cost (beads × steps / ranks)."""
+    from validation.batch import expected_cost
+
+    sw = sweep_from_mapping({
+        "base": BASE,
+        "runs": [{"protocol.flow_s": 0.1}, {"protocol.flow_s": 0.4},
+                 {"protocol.flow_s": 0.4, "geometry.section_length_m": 10e-3},
+                 {"protocol.flow_s": 0.4, "run.np": 2}]})
+    cost = [expected_cost(r) for r in sw.runs]
+    assert cost[1] > cost[0]                      # longer flow
+    assert cost[2] > cost[1]                      # more beads
+    assert cost[3] == pytest.approx(cost[1] / 2)  # two ranks share the steps
+    order = sorted(sw.runs, key=expected_cost, reverse=True)
+    assert [r.index for r in order] == [2, 1, 3, 0]
