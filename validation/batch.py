@@ -558,6 +558,14 @@ def _import_analysis() -> None:
         pass
 
 
+def _import_table() -> None:
+    """Import pandas (:func:`collect_results`), in a thread while the batch runs."""
+    try:
+        import pandas  # noqa: F401
+    except Exception:  # noqa: BLE001 — collect_results reports a real problem itself
+        pass
+
+
 def execute_run(spec: dict, out_dir: str, cache_dir: str | None, analyse: bool = True,
                 retry_failed: bool = False) -> dict:
     """Compute one run of a batch (the Dask task). Never raises for engine failures.
@@ -894,6 +902,9 @@ def _run_batch_locked(sweep, out_dir, scheduler, workers, retry_failed, stream, 
                                     priority=len(order) - rank)
                 futures[fut] = r
             pending = set(futures)
+            # the results table's pandas, imported while the runs go rather than after them
+            import threading
+            threading.Thread(target=_import_table, name="granpipe-import-pandas", daemon=True).start()
             run_walls, first_seen = [], {}
             ac = as_completed(list(futures))
             display.update(done, failed, 0, len(pending), n_workers, force=True)
