@@ -559,8 +559,8 @@ def run_section_inprocess(cfg: SectionConfig, run_dir, *, cache_dir=None, use_ca
             if rank0:
                 files.atomic_save_npz(run_dir / "settled.npz", ids=ids, positions_m=x, radii_m=r,
                                       time_s=engine.time_s)
-            # on several ranks the periodic window moves so the equal slabs hold equal
-            # numbers of beads (Deck.balance_shift_m; 0, the same commands, on one rank)
+            # on several ranks the periodic window moves so the equal slabs get equal work
+            # of this bed (Deck.balance_shift_m); one rank: shift 0, the same commands
             shift = 0.0
             if nprocs > 1 and os.environ.get(MPI_BALANCE_ENV, "1") != "0":
                 shift = deck.balance_shift_m(x[:, 2], nprocs)
