@@ -8,8 +8,13 @@ Every rank opens LIGGGHTS on ``MPI.COMM_WORLD`` (``lammps_open`` with the mpi4py
 communicator, dem/library.py) and runs :func:`dem.run.run_section_inprocess` — or, with
 checkpoints, the same function with ``checkpoint_every_s`` — with ``comm`` set. The deck
 says ``processors 1 1 *`` (``protocol.processors_z`` ranks along z, default all), so each rank
-owns a slab of the tube; there is no ``balance`` command in LIGGGHTS 3.8.0, hence slabs of
-equal height (the box is kept tight around the beads by the deck). The air coupling
+owns a slab of the tube; there is no ``balance`` command in LIGGGHTS 3.8.0 (and
+``processors`` only chooses the grid, never where it cuts), hence slabs of equal height. To
+give the ranks equal work anyway, dem/run.py moves the periodic z window after settling
+(:meth:`dem.deck.Deck.balance_shift_m`): same period, so the same recycling and physics, but
+cuts where the settled bed's beads (a bead in the cone counted with the mesh wall's extra
+cost) split evenly; ``summary.json`` records ``beads_per_rank`` and ``window_shift_m``
+(``GRANPIPE_MPI_BALANCE=0``: the unshifted box, for comparisons). The air coupling
 (coupling/hook.py) bins each rank's own beads and sums the bins with ``Allreduce`` before
 solving the (tiny, replicated) 1D air column, then applies forces to its own beads: identical
 physics to a serial run, up to floating-point summation order.
@@ -19,6 +24,9 @@ Failures: a LIGGGHTS error ends every rank (``Error::all`` → exit, ``Error::on
 the job never hangs with one rank dead. The parent sees the ``mpirun`` exit status and raises
 :class:`dem.worker.EngineError` with the ``ERROR:`` line and the tails of the LIGGGHTS log,
 screen and ``mpirun.out`` (all ranks' stdout/stderr).
+
+Priority: mpirun's session gets the caller's autogroup nice value (:func:`keep_autogroup_nice`),
+so the ranks run at the priority of the process that launched them.
 
 Signals: mpirun runs in its own session (a Ctrl-C in the terminal reaches the parent only,
 which then stops the job), behind an exec wrapper that sets ``PR_SET_PDEATHSIG`` = SIGTERM
@@ -75,6 +83,31 @@ def die_with_parent(cmd: list[str]) -> list[str]:
     return [sys.executable, "-c", _DIE_WITH_PARENT, str(os.getpid())] + list(cmd)
 
 
+def autogroup_nice(pid="self") -> int | None:
+    """The nice value of ``pid``'s scheduler autogroup (Linux ``/proc/PID/autogroup``); None
+    without autogroups."""
+    try:
+        return int(Path(f"/proc/{pid}/autogroup").read_text().split("nice")[1])
+    except (OSError, IndexError, ValueError):
+        return None
+
+
+def keep_autogroup_nice(pid: int) -> None:
+    """Give the new session of ``pid`` this process's autogroup nice value.
+
+    With autogroup scheduling (Linux) every session is one scheduling group, and a new one
+    starts at nice 0: mpirun's own session (for signals, above) would otherwise run the ranks
+    at a priority the caller never chose, above a niced batch or below a prioritised one.
+    Best effort: without autogroups or the permission, nothing changes."""
+    mine = autogroup_nice()
+    if mine is None or mine == autogroup_nice(pid):
+        return
+    try:
+        Path(f"/proc/{pid}/autogroup").write_text(str(mine))
+    except OSError:
+        pass
+
+
 def run_section_mpi(cfg, run_dir, *, np: int, cache_dir=None, use_cache: bool = True,
                     extra_commands=(), setup: str | None = None, setup_kwargs=None, hook_paths=(),
                     timeout_s=None, resume: bool = False,
@@ -120,6 +153,7 @@ def run_section_mpi(cfg, run_dir, *, np: int, cache_dir=None, use_cache: bool = 
     with open(run_dir / MPIRUN_OUT, "wb") as out:
         proc = subprocess.Popen(die_with_parent(mpirun_command(np, run_dir)), stdout=out,
                                 stderr=subprocess.STDOUT, start_new_session=True)
+        keep_autogroup_nice(proc.pid)
         try:
             rc = proc.wait(timeout=timeout_s)
         except subprocess.TimeoutExpired:
