@@ -31,6 +31,16 @@ Stages (SPEC §6):
    at the constriction), then **blocked** — ``run`` for ``blocked_s``: the blockage front
    runs up the flowing column from that arch.
 
+Rolling resistance: ``epsd2`` (``material.rolling_model``; ``cdt`` and ``none`` on request),
+although the Debian build's whitelist of optimized contact templates lacks the combination and
+its steps run the generic template, slower than ``cdt``'s. Why: epsd2's rolling torque has an
+elastic spring (limited at μ_r R F_n), so a bed at rest holds a static rolling resistance; cdt's
+torque is the full μ_r R F_n against the sign of the rolling velocity alone, with nothing at
+rest, so a static contact's torque flips with its jitter. The release phases the closure is
+fitted on start from a bed at rest, and measured on the same beds the two models give the same
+packing and base load but different discharge rates (README, "Rolling resistance: epsd2 or
+cdt"), so the choice is not free, and the campaigns' figures are epsd2's.
+
 Feeding: beads that leave the aperture fall through ``drop_gap_m``, cross the periodic z
 boundary and re-enter at the top of the box, where they fall onto the column (whose free
 surface is ``headroom_m`` below the box top). Chosen over fed insertion because N stays

@@ -208,3 +208,17 @@ def test_runs_are_ordered_longest_first_by_expected_cost():
     assert cost[3] == pytest.approx(cost[1] / 2)  # two ranks share the steps
     order = sorted(sw.runs, key=expected_cost, reverse=True)
     assert [r.index for r in order] == [2, 1, 3, 0]
+
+
+def test_every_example_sweep_loads():
+    """The sweep files in examples/ (the J campaign, the contact-model comparison, …) resolve
+    and validate every run, as `granpipe batch --dry-run` would."""
+    import tomllib
+    from pathlib import Path
+
+    examples = Path(__file__).resolve().parents[2] / "examples"
+    sweeps = [p for p in sorted(examples.glob("*.toml"))
+              if {"grid", "runs"} & set(tomllib.loads(p.read_text()))]
+    assert {"campaign_j.toml", "contact_model.toml"} <= {p.name for p in sweeps}
+    for path in sweeps:
+        assert load_sweep(path).runs, path.name
