@@ -210,6 +210,18 @@ def carman_kozeny_bins(c, c_floor, grain_diameter_m, scale):
     return k
 
 
+def permeability_bins(c, k_fixed_m2, c_floor, grain_diameter_m, scale):
+    """The permeability per bin, m², of either model: ``k_fixed_m2`` × ``scale`` in every bin
+    when ``k_fixed_m2`` > 0 (``permeability = "fixed"``), else :func:`carman_kozeny_bins`."""
+    if k_fixed_m2 > 0.0:
+        n = c.shape[0]
+        k = np.empty(n)
+        for j in range(n):
+            k[j] = k_fixed_m2 * scale
+        return k
+    return carman_kozeny_bins(c, c_floor, grain_diameter_m, scale)
+
+
 def end_pressures(p_pa, w_face_m_s, k_bin_m2, h_m, eta_pa_s, top_kind, top_p_pa, bot_kind,
                   bot_p_pa):
     """(p_top_end, p_bottom_end), Pa: an open end's fixed value, a closed end's zero-flux wall
@@ -253,13 +265,9 @@ def column_step(dt_s, bot_p_pa, c, grain_velocity_m_s, w_in_m_s, has_w, bin_area
     for j in range(n):
         phi[j] = 1.0 - min(c[j], PARTICLE_FRACTION_CAP)
         velocity_m_s[j] = grain_velocity_m_s[j]
-    if k_fixed_m2 > 0.0:
-        for j in range(n):
-            k_bin_m2[j] = k_fixed_m2 * k_scale
-    else:
-        k_ck = carman_kozeny_bins(c, c_floor, grain_diameter_m, k_scale)
-        for j in range(n):
-            k_bin_m2[j] = k_ck[j]
+    k = permeability_bins(c, k_fixed_m2, c_floor, grain_diameter_m, k_scale)
+    for j in range(n):
+        k_bin_m2[j] = k[j]
     if has_w:
         for f in range(n + 1):
             w_face_m_s[f] = w_in_m_s[f]
@@ -290,6 +298,7 @@ def column_step(dt_s, bot_p_pa, c, grain_velocity_m_s, w_in_m_s, has_w, bin_area
 
 JIT_OPTIONS = {"_thomas": {}, "_faces": {}, "_density_and_faces": {}, "air_step": {},
                "face_gradients": {}, "force_coefficients": {}, "carman_kozeny_bins": {},
+               "permeability_bins": {},
                "end_pressures": {}, "cell_gradients": {}, "column_step": {}}
 
 # column_step's arguments after (dt_s, bot_p_pa): c, v̄, w_in, has_w, the area ratios, K's
@@ -307,6 +316,8 @@ NATIVE_SIGNATURES = {
         " intp, f8, intp, f8, intp)"),
     "face_gradients": ("f8[::1](f8[::1], f8, f8, f8)", "f8[::1](f8[:], f8, f8, f8)"),
     "carman_kozeny_bins": ("f8[::1](f8[::1], f8, f8, f8)", "f8[::1](f8[:], f8, f8, f8)"),
+    "permeability_bins": ("f8[::1](f8[::1], f8, f8, f8, f8)",
+                          "f8[::1](f8[:], f8, f8, f8, f8)"),
     "force_coefficients": (
         "UniTuple(f8[::1], 2)(f8[::1], f8[::1], f8[::1], f8[::1], f8, f8)",
         "UniTuple(f8[::1], 2)(f8[:], f8[:], f8[:], f8[:], f8, f8)"),

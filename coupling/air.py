@@ -64,7 +64,7 @@ REFERENCE_TEMPERATURE_K = 293.15            # 20 °C: sets ρ_ref = p₀/(R T); 
 # coupling/native.py runs them ahead-of-time compiled (no numba in the process) or with njit.
 air_step = _kernel(_src, "air_step", __name__)
 face_gradients = _kernel(_src, "face_gradients", __name__)
-carman_kozeny_bins = _kernel(_src, "carman_kozeny_bins", __name__)
+_permeability_bins = _kernel(_src, "permeability_bins", __name__)
 column_step = _kernel(_src, "column_step", __name__)
 _end_pressures = _kernel(_src, "end_pressures", __name__)
 _cell_gradients = _kernel(_src, "cell_gradients", __name__)
@@ -79,10 +79,15 @@ def permeability_per_bin(c, params):
         Particle fraction per bin.
     params : coupling.params.AirParams
     """
-    if params.permeability == "fixed":
-        return np.full(np.shape(c), float(params.permeability_m2)) * params.permeability_scale
-    return carman_kozeny_bins(np.asarray(c, dtype=float), float(params.c_floor),
-                              float(params.grain_diameter_m), float(params.permeability_scale))
+    return _permeability_bins(np.ascontiguousarray(c, dtype=float), fixed_permeability_m2(params),
+                              float(params.c_floor), float(params.grain_diameter_m),
+                              float(params.permeability_scale))
+
+
+def fixed_permeability_m2(params) -> float:
+    """The kernels' encoding of the permeability model: K of ``permeability = "fixed"``, m²,
+    or 0 for Carman–Kozeny."""
+    return float(params.permeability_m2) if params.permeability == "fixed" else 0.0
 
 
 class AirColumn:
@@ -145,8 +150,7 @@ class AirColumn:
                            else self.bin_area_ratio)
         self._face_ratio = (np.ones(self.n_bins + 1) if self.face_area_ratio is None
                             else self.face_area_ratio)
-        self._k_fixed_m2 = (float(params.permeability_m2) if params.permeability == "fixed"
-                            else 0.0)
+        self._k_fixed_m2 = fixed_permeability_m2(params)
 
     def density(self, p_pa):
         """Air density, kg/m³, at pressure p_pa (a float or an array) from the equation of

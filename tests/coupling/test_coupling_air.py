@@ -215,3 +215,17 @@ def test_permeability_per_bin_is_carman_kozeny_at_the_floored_fraction():
     expected = carman_kozeny_permeability(np.maximum(c, params.c_floor),
                                           params.grain_diameter_m) * 0.01
     np.testing.assert_allclose(permeability_per_bin(c, params), expected, rtol=1e-14)
+
+
+def test_fixed_permeability_is_the_same_in_every_bin_and_the_column_uses_it():
+    """permeability = "fixed": K × scale in every bin, whatever c, from the same kernel the
+    column's step fills its bins with."""
+    from coupling.air import AirColumn, permeability_per_bin
+    from coupling.params import AirParams
+
+    params = AirParams(permeability="fixed", permeability_m2=3e-11, permeability_scale=0.5)
+    c = np.array([0.0, 0.3, 0.58, 0.62])
+    assert np.array_equal(permeability_per_bin(c, params), np.full(4, 3e-11 * 0.5))
+    col = AirColumn(params, 4, c)
+    col.step(1e-7, c, np.zeros(4))
+    assert np.array_equal(col.permeability_m2, np.full(4, 3e-11 * 0.5))
