@@ -234,13 +234,16 @@ analyse = false
 [base]
 material = {{youngs_modulus_pa = 1.0e6, wall_youngs_modulus_pa = 1.0e6}}
 geometry = {{section_length_m = 1.5e-3, headroom_m = 2e-3}}
-protocol = {{flow_s = 0.012, static_s = 2e-3, settle_min_s = 0.01}}
+protocol = {{flow_s = 0.05, static_s = 2e-3, settle_min_s = 0.01}}
 output = {{snapshot_interval_s = 0.0}}
 
 [grid]
 "geometry.aperture_m" = [1.4e-3, 1.5e-3]
 "run.checkpoint_interval_s" = [0.002]
 """
+# flow_s: long enough that the engines are still running when the signal comes, after the
+# second batch's refusal has been checked (with 12 ms of flow an unloaded machine finished
+# both engines within that check, and the rerun had no checkpoint to resume from)
 
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
