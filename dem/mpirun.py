@@ -85,10 +85,20 @@ def die_with_parent(cmd: list[str]) -> list[str]:
 
 def autogroup_nice(pid="self") -> int | None:
     """The nice value of ``pid``'s scheduler autogroup (Linux ``/proc/PID/autogroup``); None
-    without autogroups."""
+    without autogroups.
+
+    A process still in the boot-time default group (never in a new session since boot, as
+    under some container runtimes) reads an empty file: that group is the root task group,
+    whose weight is nice 0's."""
     try:
-        return int(Path(f"/proc/{pid}/autogroup").read_text().split("nice")[1])
-    except (OSError, IndexError, ValueError):
+        text = Path(f"/proc/{pid}/autogroup").read_text()
+    except OSError:
+        return None
+    if not text.strip():
+        return 0
+    try:
+        return int(text.split("nice")[1])
+    except (IndexError, ValueError):
         return None
 
 

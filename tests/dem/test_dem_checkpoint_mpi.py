@@ -95,3 +95,15 @@ def test_mpirun_session_keeps_the_callers_autogroup_nice():
     finally:
         child.kill()
         child.wait()
+
+
+def test_autogroup_nice_reads_the_default_group_as_nice_0(monkeypatch):
+    """The boot-time default group (an empty /proc file, as under some container runtimes) is
+    the root task group, at nice 0's weight; a new session then matches it, and needs nothing."""
+    from pathlib import Path
+
+    from dem.mpirun import autogroup_nice
+
+    for text, nice in (("", 0), ("/autogroup-57 nice -10\n", -10), ("garbled", None)):
+        monkeypatch.setattr(Path, "read_text", lambda self, text=text: text)
+        assert autogroup_nice() == nice
