@@ -236,6 +236,8 @@ class AirCoupling:
         self.recorder = None
         self.outlet_open_time_s = math.nan
         self.outlet_close_time_s = math.nan     # the blocked stage (an arch closes the outlet), if any
+        self.outlet_open_times_s = []           # every opening and closing (protocol.releases)
+        self.outlet_close_times_s = []
         self.last_time_s = None
         self.n_refresh = 0
         self.last_total_force_up_n = 0.0
@@ -327,11 +329,17 @@ class AirCoupling:
         return int(build_deck(self.section_config).static_steps)
 
     def stage_started(self, stage: str, time_s: float) -> None:
-        """Optional hook method: dem tells which stage begins (records the outlet opening)."""
+        """Optional hook method: dem tells which stage begins. Records the outlet's first
+        opening and first closing (the forcing's clock and the records' marks) and every
+        reopening (``protocol.releases`` > 1), whose forcing runs on from the first."""
         if stage == "flow":
-            self.outlet_open_time_s = float(time_s)
+            if not self.outlet_open_times_s:
+                self.outlet_open_time_s = float(time_s)
+            self.outlet_open_times_s.append(float(time_s))
         elif stage == "blocked":
-            self.outlet_close_time_s = float(time_s)
+            if not self.outlet_close_times_s:
+                self.outlet_close_time_s = float(time_s)
+            self.outlet_close_times_s.append(float(time_s))
 
     def after_steps(self, engine, step, time_s) -> None:
         dt = float(time_s) - self.last_time_s
@@ -492,6 +500,8 @@ class AirCoupling:
     def slab_scalars(self) -> dict:
         return {"outlet_open_time_s": self.outlet_open_time_s,
                 "outlet_close_time_s": self.outlet_close_time_s, "p0_pa": self.params.p0_pa,
+                "outlet_open_times_s": np.asarray(self.outlet_open_times_s, dtype=float),
+                "outlet_close_times_s": np.asarray(self.outlet_close_times_s, dtype=float),
                 "tube_radius_m": self.tube_radius_m,
                 "grain_density_kg_m3": self.grain_density_kg_m3,
                 "section_length_m": self.tube_length_m, "gravity_m_s2": GRAVITY_M_S2}

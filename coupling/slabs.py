@@ -145,7 +145,8 @@ class SlabRecorder:
         r["outlet_p"].append(float(outlet_pressure_pa))
 
     def write(self, run_dir, scalars) -> Path:
-        """Write ``slabs.npz`` atomically; ``scalars`` adds scalar entries (p0_pa, …)."""
+        """Write ``slabs.npz`` atomically; ``scalars`` adds scalar entries (p0_pa, …) and
+        1-D ones (the times of every opening and closing)."""
         r = self.rows
         nt, n = len(r["time_s"]), self.n_slabs
 
@@ -178,8 +179,8 @@ class SlabRecorder:
             "slab_thickness_m": np.float64(self.thickness_m),
             "outlet_pressure_pa": np.array(r["outlet_p"], dtype=float),
         }
-        for key, value in scalars.items():
-            arrays[key] = np.float64(value)
+        for key, value in scalars.items():       # scalars, or 1-D lists (every reopening)
+            arrays[key] = np.asarray(value, dtype=float) if np.ndim(value) else np.float64(value)
         return atomic_save_npz(Path(run_dir) / SLABS_FILE, **arrays)
 
 

@@ -107,7 +107,8 @@ MAX_SETTLE_RAYLEIGH_FRACTION = 0.5   # largest settling dt, Rayleigh times (modu
 # protocol keys added after packings were cached and runs hashed: at these values (those that
 # reproduce the earlier behaviour) they enter no packing key and no run identity, so the keys,
 # caches and finished batch runs of configs that do not use them stay what they were
-LEGACY_PROTOCOL = {"fill_velocity_m_s": 0.1}
+LEGACY_PROTOCOL = {"fill_velocity_m_s": 0.1, "releases": 1}
+MAX_RELEASES = 1000
 MAX_COHESIVE_OVERLAP = 0.1     # largest allowed sjkr equilibrium overlap δ_eq / R* (docstring)
 
 
@@ -311,6 +312,9 @@ class Protocol:
     flow_s: float = 0.1                         # simulated time after opening the outlet
     blocked_s: float = 0.0                      # then the outlet is plugged again for this long
                                                 # (the blockage front experiment; 0: never)
+    releases: int = 1                           # open → flow → close → blocked this many times:
+                                                # the arch is released again after each blocked
+                                                # stage but the last (> 1 needs blocked_s > 0)
     processors_z: int = 0                       # MPI ranks along z (0: all ranks along z)
     cohesion_during_settle: bool = False        # false: pour/settle at k = 0, switch sjkr on after
     preparation: str = "poured"                 # "poured": fill and settle at the material's
@@ -337,6 +341,14 @@ class Protocol:
         require_range("protocol.static_s", self.static_s, 0.0, None)
         require_range("protocol.flow_s", self.flow_s, 0.0, None)
         require_range("protocol.blocked_s", self.blocked_s, 0.0, None)
+        if (not isinstance(self.releases, int) or isinstance(self.releases, bool)
+                or not 1 <= self.releases <= MAX_RELEASES):
+            raise ParameterError("protocol.releases", self.releases,
+                                 f"an integer in [1, {MAX_RELEASES}]")
+        if self.releases > 1 and self.blocked_s <= 0.0:
+            raise ParameterError("protocol.releases", self.releases,
+                                 "1 unless protocol.blocked_s > 0 (every release after the "
+                                 "first reopens an outlet that a blocked stage closed)")
         require_range("protocol.wall_shear_m_s", self.wall_shear_m_s, 0.0, 0.1)
         if not isinstance(self.cohesion_during_settle, bool):
             raise ParameterError("protocol.cohesion_during_settle", self.cohesion_during_settle,
@@ -350,6 +362,11 @@ class Protocol:
         if self.settle_rayleigh_fraction is not None:
             require_range("protocol.settle_rayleigh_fraction", self.settle_rayleigh_fraction,
                           0.0, MAX_SETTLE_RAYLEIGH_FRACTION, lo_open=True)
+
+    @property
+    def after_settle_s(self) -> float:
+        """Simulated time of the run after settling, s: static + releases × (flow + blocked)."""
+        return self.static_s + self.releases * (self.flow_s + self.blocked_s)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -441,7 +458,7 @@ class SectionConfig:
             del material["cohesion_bead_j_m3"], material["cohesion_wall_j_m3"]
             material["sjkr_model"] = self.material.cohesive
         protocol = {k: v for k, v in m["protocol"].items()
-                    if k not in ("static_s", "flow_s", "blocked_s", "wall_shear_m_s")}
+                    if k not in ("static_s", "flow_s", "blocked_s", "releases", "wall_shear_m_s")}
         protocol = without_legacy_defaults(protocol)
         if self.protocol.preparation == "poured":
             # the poured deck never reads them: poured keys stay those of the configs (and the

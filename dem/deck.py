@@ -30,6 +30,10 @@ Stages (SPEC §6):
 6. **close** (optional, ``blocked_s`` > 0) — the beads in the aperture are arrested (an arch
    at the constriction), then **blocked** — ``run`` for ``blocked_s``: the blockage front
    runs up the flowing column from that arch.
+7. **reopen** (``protocol.releases`` > 1) — the arch's beads go back into the integrator and
+   stages 5–6 repeat, ``releases`` times in all: each release after the first starts from
+   the rest a blockage left, a bed whose weight is on the arch and the wall again (as in the
+   paper's intermittent flow), which gives several release events per poured bed.
 
 Rolling resistance: ``epsd2`` (``material.rolling_model``; ``cdt`` and ``none`` on request),
 although the Debian build's whitelist of optimized contact templates lacks the combination and
@@ -176,6 +180,8 @@ class Deck:
     close: tuple = ()                  # the arch that blocks the outlet (the blocked stage)
     arch_zone: tuple = ()              # (radius, z_lo, z_hi) m of the arch's region
     blocked_steps: int = 0
+    releases: int = 1                  # flow → blocked cycles (protocol.releases)
+    reopen: tuple = ()                 # the arch's beads back in the integrator (release 2, …)
 
     def settle_test(self, vrms_bulk_m_s: float, vrms_top_m_s: float, z_max_m: float) -> bool:
         """The settle decision of the file deck's ``if`` (same rounded thresholds)."""
@@ -270,9 +276,22 @@ class Deck:
         lines += [*self.open,
                   f"dump snap all custom/vtk {self.flow_chunk_steps} snapshots/flow_*.vtk id type radius x y z vx vy vz",
                   f"run {self.flow_steps}"]
-        if self.blocked_steps:
-            lines += [*self.close, f"run {self.blocked_steps}"]
+        for k in range(self.releases):
+            if k:
+                lines += [*self.reopen, f"run {self.flow_steps}"]
+            if self.blocked_steps:
+                lines += [*self.close_for(k), f"run {self.blocked_steps}"]
         return "\n".join(lines) + "\n"
+
+    def close_for(self, release: int) -> tuple:
+        """The commands that close the outlet after flow stage ``release`` (0, 1, …): the
+        first's; later ones name a new region (a region id cannot be reused, and regions are
+        not in a checkpoint's restart file). The arch's groups are new each time:
+        :attr:`reopen` deletes them (LIGGGHTS would add to an existing group)."""
+        if release == 0:
+            return self.close
+        zone = f"arch_zone{release}"
+        return tuple(c.replace("arch_zone", zone) for c in self.close)
 
     def write(self, directory) -> Path:
         """Write ``deck.liggghts`` and the meshes it loads into ``directory`` (atomically)."""
@@ -497,6 +516,11 @@ def build_deck(cfg: SectionConfig, mesh_dir: str = ".") -> Deck:
               # the spins the arch's beads had, which their still contacts then slide at)
               "unfix integr",
               "fix integr mobile nve/sphere"]
+    # Reopening (protocol.releases > 1): the arch is released — its beads go back into the
+    # integrator with the speeds they were arrested at (zero) and fall out as the flow resumes;
+    # its groups go (no fix uses them now; 3.8 has `delete`, not `clear`), for the next arch.
+    reopen = ["unfix integr", "fix integr all nve/sphere", "group arch delete",
+              "group mobile delete"]
     # After settling the box top comes down from the loose fill's top to the column plus
     # headroom (never below the highest bead): recycled beads then fall onto the column from
     # headroom_m, not from the fill height, and MPI's equal sub-domains along z share the beads.
@@ -529,6 +553,7 @@ def build_deck(cfg: SectionConfig, mesh_dir: str = ".") -> Deck:
         settle_velocity_m_s=p.settle_velocity_m_s,
         static_steps=int(round(p.static_s / dt)), flow_steps=int(round(p.flow_s / dt)),
         blocked_steps=int(round(p.blocked_s / dt)), close=tuple(close_), tighten=tuple(tighten),
+        releases=p.releases, reopen=tuple(reopen),
         flow_thermo=tuple(flow_thermo), arch_zone=arch_zone, window_keep_m=window_keep,
         box_top_floor_m=layout.z_section_top_m + g.headroom_m, box_top_bead_margin_m=d_max,
         flow_chunk_steps=_steps(o.snapshot_interval_s or p.flow_s or dt, dt),
@@ -562,12 +587,12 @@ def check_column_fits(cfg: "SectionConfig", table: str, params, written=(),
                              f"<= the {what}, {length:.6g} m (section top to its bottom)",
                              f"is wider than the {what}")
     p = cfg.protocol
-    run_s = p.static_s + p.flow_s + p.blocked_s
+    run_s = p.after_settle_s
     interval = getattr(params, "sample_interval_s", None)
     if ("sample_interval_s" in written and isinstance(interval, (int, float)) and run_s > 0
             and interval > run_s):
         raise ParameterError(f"{table}.sample_interval_s", interval,
-                             f"<= the run after settling, static_s + flow_s + blocked_s = {run_s:g} s",
+                             f"<= the run after settling, static_s + releases × (flow_s + blocked_s) = {run_s:g} s",
                              "is longer than the run")
     for key in ("probe_depths_m", "slice_depths_m"):
         depths = getattr(params, key, None) or ()

@@ -14,7 +14,8 @@ The contract (granpipe team notes, dem ↔ coupling):
 
 Stages dem exposes, in order: ``"settle"`` (only when the packing is not cached),
 ``"static"`` (settled bed, outlet plugged), ``"flow"`` (after the plug is removed) and
-``"blocked"`` (only with ``protocol.blocked_s`` > 0: the plug put back).
+``"blocked"`` (only with ``protocol.blocked_s`` > 0: the plug put back); with
+``protocol.releases`` > 1, "flow" and "blocked" then repeat that many times in all.
 Optional: a hook with a ``stage_started(stage, time_s)`` method is told when each stage it
 is active in begins (after ``start`` for the first one; "flow" begins right after opening).
 Optional: a hook with an ``after_commands(engine)`` method is called right after dem issued

@@ -436,7 +436,8 @@ def run_section_inprocess(cfg: SectionConfig, run_dir, *, cache_dir=None, use_ca
 
     Stages: settle (unless the packing is cached) → static (plugged) → open → flow → and, with
     ``protocol.blocked_s`` > 0, close → blocked (an arch arrests the beads in the aperture:
-    a blockage at the constriction, whose front then runs up the column).
+    a blockage at the constriction, whose front then runs up the column); with
+    ``protocol.releases`` > 1 the arch is released (reopen) and flow → blocked repeat.
 
     Parameters
     ----------
@@ -645,26 +646,41 @@ def run_section_inprocess(cfg: SectionConfig, run_dir, *, cache_dir=None, use_ca
             engine.commands(deck.open)
             marks.update(open_time_s=engine.time_s, n_open_row=len(sampler.rows_t) - 1)
             summary["outlet_open_time_s"] = engine.time_s
+            summary["outlet_open_times_s"] = [engine.time_s]
             stage, done = enter("flow")
-        if stage == "flow":
-            run_stage("flow", deck.flow_steps, done)
-            if deck.blocked_steps:
-                engine.commands(deck.close)
+        # flow → close → blocked, protocol.releases times (reopen between them); the release
+        # in progress is in the summary, which every checkpoint carries
+        release = int(summary.get("release", 0))
+        while stage in ("flow", "blocked"):
+            if stage == "flow":
+                run_stage("flow", deck.flow_steps, done)
+                if not deck.blocked_steps:
+                    break
+                engine.commands(deck.close_for(release))
                 radius, z_lo, z_hi = deck.arch_zone
                 x = engine.positions()
                 in_arch = ((x[:, 0] ** 2 + x[:, 1] ** 2 <= radius ** 2)
                            & (x[:, 2] >= z_lo) & (x[:, 2] <= z_hi))
                 engine.omegas()[in_arch] = 0.0           # arrested: no spin either
-                summary["arch_beads"] = int(engine.allreduce_sum(int(np.count_nonzero(in_arch))))
-                marks.update(close_time_s=engine.time_s, n_close_row=len(sampler.rows_t) - 1)
-                summary["outlet_close_time_s"] = engine.time_s
+                n_arch = int(engine.allreduce_sum(int(np.count_nonzero(in_arch))))
+                if release == 0:
+                    summary["arch_beads"] = n_arch
+                    marks.update(close_time_s=engine.time_s, n_close_row=len(sampler.rows_t) - 1)
+                    summary["outlet_close_time_s"] = engine.time_s
+                summary.setdefault("outlet_close_times_s", []).append(engine.time_s)
                 stage, done = enter("blocked")
-        if stage == "blocked":
             run_stage("blocked", deck.blocked_steps, done)
+            if release + 1 >= deck.releases:
+                break
+            release += 1
+            summary["release"] = release
+            engine.commands(deck.reopen)
+            summary.setdefault("outlet_open_times_s", []).append(engine.time_s)
+            stage, done = enter("flow")
         for h in hooks:
             summary[hook_name(h)] = h.finish(run_dir)
-        stage_steps = {"static": deck.static_steps, "flow": deck.flow_steps,
-                       "blocked": deck.blocked_steps}
+        stage_steps = {"static": deck.static_steps, "flow": deck.flow_steps * deck.releases,
+                       "blocked": deck.blocked_steps * deck.releases}
         summary["n_beads_end"] = int(engine.natoms)    # recycling keeps N: tests compare it
         summary["particle_steps_per_s"] = {k: engine.natoms * stage_steps[k] / v
                                            for k, v in wall.items() if v > 0}

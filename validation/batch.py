@@ -545,7 +545,7 @@ def expected_cost(spec: RunSpec) -> float:
     from .sections import config_from_mapping
     cfg = config_from_mapping(spec.config)
     p = cfg.protocol
-    steps = (p.settle_min_s + p.static_s + p.flow_s + p.blocked_s) / cfg.timestep_s
+    steps = (p.settle_min_s + p.after_settle_s) / cfg.timestep_s
     return bead_count(cfg) * steps / max(1, spec.np)
 
 

@@ -84,6 +84,12 @@ has started already holds part of the deficit and biases J up. Why per cycle
 (``reference="cycle"``): after a blockage the bed re-settles; a bed at rest is, by
 definition, at its static packing, so each release is measured from its own rest state
 (``"tag"`` keeps the first rest for every cycle, for a bed that stays loose).
+With ``cycles="opening"`` (the DEM settings) a cycle starts at each opening of the outlet:
+the one from the plugged rest, and with ``protocol.releases`` > 1 each reopening of the
+arch after a blocked stage; it ends at the first change of the forcing or the next closing,
+and its reference is the rest just before it. Why: those rests, unlike an air-held stop,
+carry the bed's weight on contacts (arch, cone and wall), the state the closure starts from;
+several per bed make each bed's J a mean over independent events, with an error of its own.
 A slab is usable while it and its two neighbours hold every bead they had at tagging (the
 spacing uses the neighbours), half a window inside that span; the end slabs have no
 spacing.
@@ -749,9 +755,10 @@ class ReleaseSettings:
     min_phase_samples : int
         Shortest phase kept (samples).
     cycles : {"auto", "motion", "forcing", "opening"}
-        Cycles from the slabs' motion, from the outlet forcing, or the outlet's opening alone
-        (the one release from the plugged rest, to the first change of the forcing; module
-        docstring).
+        Cycles from the slabs' motion, from the outlet forcing, or the outlet's openings
+        alone: the release from the plugged rest, and with ``protocol.releases`` > 1 the
+        release from each blocked rest, each to the first change of the forcing or the next
+        closing (module docstring).
     phase_end : {"rules", "velocity_peak"}
         End a phase by the three cuts of the module docstring, or at the slab's largest speed
         in the cycle (the speed stops growing; only the slab leaving cuts earlier). The
@@ -846,8 +853,9 @@ class ReleaseSettings:
         return self.takeover_samples or self.window_samples // 2 + 1
 
 
-# What a DEM run is analysed with: the release from the plugged rest (a bed whose contacts
-# carry its weight, the closure's static packing), ended at each slab's largest speed — a
+# What a DEM run is analysed with: the releases from the plugged rest and from the arch-
+# blocked rests (beds whose contacts carry their weight, the closure's static packing),
+# ended at each slab's largest speed — a
 # DEM record's a is noisy from its first sample, and the releases that follow an air-held
 # stop start with a ≈ Δg_eff at zero deficit (the closure's form does not hold there; the
 # forced cycles are fitted beside it with ``cycles="forcing"`` to show it).
@@ -1192,23 +1200,35 @@ def forcing_cycles(slabs, half_window: int, reference_samples: int) -> tuple:
 
 
 def opening_cycle(slabs, half_window: int, reference_samples: int) -> tuple:
-    """The one cycle (ref0, ref1, start, end) of the release from the plugged rest: from the
-    outlet's opening to the first change of the outlet pressure after it (or the record's
-    end), its reference the rest before the opening; () when the record starts open."""
+    """The cycles (ref0, ref1, start, end) of the releases from a held rest: from the
+    outlet's opening — and from every reopening of a run with ``protocol.releases`` > 1
+    (``slabs.extra["outlet_open_times_s"]``), whose rest is the blocked stage before it — to
+    the first change of the outlet pressure after it, the next closing or the record's end;
+    each reference is the rest just before its opening. () when the record starts open."""
     t = slabs.time_s
     if not math.isfinite(slabs.outlet_open_time_s):
         return ()
-    m0 = int(np.searchsorted(t, slabs.outlet_open_time_s))
-    ref1 = m0 - half_window
-    ref0 = max(0, ref1 - reference_samples)
-    if ref1 - ref0 < 1:
-        return ()
+    opens = np.atleast_1d(np.asarray(slabs.extra.get("outlet_open_times_s",
+                                                     [slabs.outlet_open_time_s]), dtype=float))
+    closes = np.atleast_1d(np.asarray(slabs.extra.get("outlet_close_times_s", []), dtype=float))
     p = np.asarray(slabs.outlet_pressure_pa, dtype=float)
     span = float(np.max(p) - np.min(p)) if p.size else 0.0
-    changes = np.flatnonzero(np.abs(np.diff(p)) > 0.25 * span) + 1 if span > 0 else []
-    changes = [c for c in changes if c > m0 + half_window]
-    m1 = int(changes[0]) if changes else t.size
-    return ((int(ref0), int(ref1), m0, m1),)
+    changes = np.flatnonzero(np.abs(np.diff(p)) > 0.25 * span) + 1 if span > 0 else \
+        np.zeros(0, dtype=int)
+    out, prev_end = [], 0
+    for i, t_open in enumerate(opens):
+        m0 = int(np.searchsorted(t, t_open))
+        ref1 = m0 - half_window
+        ref0 = max(prev_end, ref1 - reference_samples)
+        ends = [t.size] + [int(c) for c in changes if c > m0 + half_window][:1]
+        ends += [int(np.searchsorted(t, c)) for c in closes if c > t_open][:1]
+        if i + 1 < opens.size:
+            ends.append(int(np.searchsorted(t, opens[i + 1])))
+        m1 = min(ends)
+        if ref1 - ref0 >= 1 and m1 > m0:
+            out.append((int(ref0), int(ref1), m0, m1))
+        prev_end = m1
+    return tuple(out)
 
 
 def _erode_time(mask, n):

@@ -80,3 +80,71 @@ def test_resume_in_the_blocked_stage_rebuilds_the_arch(tmp_path):
     # fixes in the order the uninterrupted run created them: hooks' force fix before the cone wall
     assert blocked.index("fix air_force all couple/cfd/force/implicit") < \
         next(i for i, c in enumerate(blocked) if c.startswith("fix meshwall "))
+
+
+def test_releases_repeat_flow_and_blocked_in_the_deck():
+    """protocol.releases = 3: flow → arch → blocked three times; each later arch has a region
+    of its own and new groups (the reopening deleted the last ones: 3.8 has no `clear`)."""
+    m = {**TINY, "protocol": {**TINY["protocol"], "releases": 3}}
+    cfg = config_from_mapping(m)
+    deck = build_deck(cfg)
+    assert deck.releases == 3
+    text = deck.text().splitlines()
+    assert text.count(f"run {deck.flow_steps}") == 3 and text.count(f"run {deck.blocked_steps}") == 3
+    assert text.count("group arch delete") == 2 and text.count("group mobile delete") == 2
+    for k, zone in ((1, "arch_zone1"), (2, "arch_zone2")):
+        assert any(c.startswith(f"region {zone} cylinder") for c in deck.close_for(k))
+        assert f"group arch region {zone}" in deck.close_for(k)
+    assert deck.close_for(0) == deck.close
+    # the reopening comes after the blocked run it ends and before the next flow
+    i = text.index("group arch delete")
+    assert text[i - 3] == f"run {deck.blocked_steps}" and text[i + 2] == f"run {deck.flow_steps}"
+    # the flow stages repeat: not the packing, nor a one-release config's identity
+    assert cfg.packing_key() == config_from_mapping(TINY).packing_key()
+    assert cfg.protocol.after_settle_s == pytest.approx(0.002 + 3 * (0.02 + 0.015))
+
+
+@pytest.mark.parametrize("releases, blocked_s", [(0, 0.015), (2.5, 0.015), (True, 0.015),
+                                                 (2, 0.0), (1001, 0.015)])
+def test_bad_releases_are_refused(releases, blocked_s):
+    from continuum.validate import ParameterError
+    with pytest.raises(ParameterError, match="protocol.releases"):
+        config_from_mapping({**TINY, "protocol": {**TINY["protocol"], "releases": releases,
+                                                  "blocked_s": blocked_s}})
+
+
+@pytest.mark.engine
+@pytest.mark.slow
+def test_released_arch_flows_again_and_the_next_one_stops_it(tmp_path):
+    """Three releases: the outlet flows in every flow stage and is shut in every blocked one,
+    and the slabs carry every opening, so the release estimator finds three cycles."""
+    import pandas as pd
+
+    from validation.closure import opening_cycle
+    from validation.slabs import load_slabs
+
+    flow_s, blocked_s = 0.015, 0.012
+    m = {**TINY, "protocol": {**TINY["protocol"], "flow_s": flow_s, "blocked_s": blocked_s,
+                              "releases": 3}}
+    cfg = config_from_mapping(m)
+    s = run_section(cfg, tmp_path / "run", cache_dir=tmp_path / "cache")
+    opens, closes = np.array(s["outlet_open_times_s"]), np.array(s["outlet_close_times_s"])
+    assert opens.size == closes.size == 3 and s["release"] == 2
+    assert np.allclose(closes - opens, flow_s, atol=2 * s["dt_s"])
+    assert np.allclose(opens[1:] - closes[:-1], blocked_s, atol=2 * s["dt_s"])
+    out = pd.read_csv(tmp_path / "run" / "outlet_flow.csv")
+    t, mass = out["time_s"].to_numpy(), out["mass_out_kg"].to_numpy()
+
+    def mass_out(a, b):
+        return float(np.interp(b, t, mass) - np.interp(a, t, mass))
+
+    bead_kg = cfg.material.density_kg_m3 * cfg.material.mean_volume_m3
+    for t0, t1 in zip(opens, closes):
+        assert mass_out(t0, t1) > 10 * bead_kg                  # it flowed, every time
+    for t1, t_next in zip(closes, list(opens[1:]) + [t[-1]]):
+        assert mass_out(t_next - 0.5 * blocked_s, t_next) == 0.0   # shut, every time
+    slabs = load_slabs(tmp_path / "run")
+    assert np.allclose(slabs.extra["outlet_open_times_s"], opens)
+    cycles = opening_cycle(slabs, 5, 10)
+    assert len(cycles) == 3
+    assert np.allclose(slabs.time_s[[c[2] for c in cycles]], opens, atol=2e-4)

@@ -1,5 +1,6 @@
-"""A coupled run killed mid-way (SIGKILL) — in the flow stage, or in the blocked stage after the
-arch closed the outlet — resumes from its checkpoint to the same final state.
+"""A coupled run killed mid-way (SIGKILL) — in the flow stage, in the blocked stage after the
+arch closed the outlet, or in the flow stage after the arch was released again — resumes from
+its checkpoint to the same final state.
 
 LIGGGHTS-NOTES: resuming from write_restart/read_restart is bit-identical in serial runs, so
 the comparison is exact (positions of the last snapshot, every recorded air field, the outlet
@@ -50,10 +51,13 @@ def _run(cfg, out, cache, resume=False, **popen):
 
 @pytest.mark.engine
 @pytest.mark.slow
-@pytest.mark.parametrize("kill_stage", ["flow", "blocked"])
-def test_killed_coupled_run_resumes_bit_identically(tmp_path, kill_stage):
+@pytest.mark.parametrize("kill_stage, release", [("flow", 0), ("blocked", 0), ("flow", 1)])
+def test_killed_coupled_run_resumes_bit_identically(tmp_path, kill_stage, release):
+    """(``release`` 1: the second flow stage of a run with protocol.releases = 2, after the
+    arch was released again.)"""
     cfg = tmp_path / "tiny.toml"
-    cfg.write_text(TINY)
+    cfg.write_text(TINY if not release else
+                   TINY.replace("blocked_s = 0.015", "blocked_s = 0.015\nreleases = 2"))
     cache = tmp_path / "cache"
     a, b = tmp_path / "uninterrupted", tmp_path / "killed"
     assert _run(cfg, a, cache).wait() == 0          # settles and caches the bed, then runs
@@ -66,7 +70,8 @@ def test_killed_coupled_run_resumes_bit_identically(tmp_path, kill_stage):
     while time.monotonic() < deadline and proc.poll() is None:
         try:
             rec = json.loads(commit.read_text())
-            if rec["stage"] == kill_stage and rec["done_steps"] > 0:
+            if (rec["stage"] == kill_stage and rec["done_steps"] > 0
+                    and rec["summary"].get("release", 0) == release):
                 break
         except (OSError, ValueError):
             pass
@@ -77,8 +82,12 @@ def test_killed_coupled_run_resumes_bit_identically(tmp_path, kill_stage):
     assert not (b / "summary.json").exists()
     ck = read_checkpoint(b)                         # the last commit is complete and consistent
     assert ck is not None and ck["stage"] == kill_stage and ck["step"] >= rec["step"]
-    assert sorted(p.name for p in (b / "checkpoint").iterdir() if not p.name.startswith(".")) == \
-        sorted([COMMIT_FILE, ck["restart"], *ck["states"]])
+    # the commit's files are there; anything else is an earlier checkpoint's, which the kill
+    # caught between the commit and the clean-up that follows it (the next commit removes it)
+    names = {p.name for p in (b / "checkpoint").iterdir() if not p.name.startswith(".")}
+    committed = {COMMIT_FILE, ck["restart"], *ck["states"]}
+    assert committed <= names
+    assert all(int(n.split(".")[1]) < ck["step"] for n in names - committed), names - committed
 
     assert _run(cfg, b, cache, resume=True).wait() == 0
     sa = json.loads((a / "summary.json").read_text())
