@@ -230,6 +230,19 @@ class Fields:
         except (TypeError, ValueError):
             return math.nan
 
+    def outlet_times_s(self) -> tuple:
+        """(openings, closings) of the outlet, s, as arrays: every one of a run with dem's
+        ``protocol.releases`` > 1 (from ``summary.json``), else the single opening and
+        closing (each array empty when there was none)."""
+        summary = self.summary if isinstance(self.summary, dict) else {}
+        opens = summary.get("outlet_open_times_s")
+        closes = summary.get("outlet_close_times_s")
+        if opens is None:
+            opens = [self.outlet_open_time_s] if self.opened else []
+        if closes is None:
+            closes = [self.outlet_close_time_s] if math.isfinite(self.outlet_close_time_s) else []
+        return np.asarray(opens, dtype=float), np.asarray(closes, dtype=float)
+
     def tube_bins(self) -> np.ndarray:
         """Boolean mask (nz,) of bins in the cylindrical tube (centre above the outlet cone)."""
         return self.z_m < self.outlet_z_m

@@ -58,12 +58,17 @@ def slice_fraction(fields: Fields, z0: float, thickness_m: float = SLICE_THICKNE
     return fields.particle_fraction @ (overlap / overlap.sum())
 
 
+def _mark_outlet(ax, fields: Fields):
+    """Every opening of the outlet (solid) and every closing by the arch (dash-dot)."""
+    opens, closes = fields.outlet_times_s()
+    for t in opens:
+        ax.axvline(t * 1e3, color="k", lw=1.0, ls="-")
+    for t in closes:
+        ax.axvline(t * 1e3, color="k", lw=1.0, ls="-.")
+
+
 def _mark(ax, fields: Fields, probes=True):
-    t_ms = 1e3
-    if fields.opened:
-        ax.axvline(fields.outlet_open_time_s * t_ms, color="k", lw=1.0, ls="-")
-    if math.isfinite(fields.outlet_close_time_s):      # the arch closed the outlet again
-        ax.axvline(fields.outlet_close_time_s * t_ms, color="k", lw=1.0, ls="-.")
+    _mark_outlet(ax, fields)
     ax.axhline(fields.outlet_z_m * 1e3, color="k", lw=1.0, ls=":")
     if probes:
         for zp in fields.probe_z_m:
@@ -126,10 +131,7 @@ def pressure_traces_figure(fields: Fields) -> Figure:
     t = fields.time_s * 1e3
     for zp in fields.probe_z_m:
         ax.plot(t, probe_pressure(fields, zp) - fields.p0_pa, lw=1.0, label=f"z = {zp*1e3:.1f} mm")
-    if fields.opened:
-        ax.axvline(fields.outlet_open_time_s * 1e3, color="k", lw=1.0)
-    if math.isfinite(fields.outlet_close_time_s):
-        ax.axvline(fields.outlet_close_time_s * 1e3, color="k", lw=1.0, ls="-.")
+    _mark_outlet(ax, fields)
     ax.axhline(0.0, color="0.5", lw=0.5)
     ax.set_xlabel("time (ms)")
     ax.set_ylabel("δp = p − p₀ (Pa)")

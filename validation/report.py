@@ -122,7 +122,12 @@ def _flatten(d, prefix=""):
     return out
 
 
+def _times_ms(times_s) -> str:
+    return ", ".join(f"{t * 1e3:.4g}" for t in times_s) + " ms"
+
+
 def _parameters_rows(fields: Fields) -> list[tuple[str, str]]:
+    opens, closes = fields.outlet_times_s()
     rows = [("fields file", fields.source or "(in memory)"),
             ("time samples × bins", f"{fields.nt} × {fields.nz}"),
             ("sample interval", f"{fields.sample_interval_s*1e6:.4g} µs"),
@@ -130,10 +135,9 @@ def _parameters_rows(fields: Fields) -> list[tuple[str, str]]:
             ("bin width", f"{fields.bin_width_m*1e3:.4g} mm"),
             ("section length", f"{fields.section_length_m*1e3:.4g} mm"),
             ("top of outlet cone z", f"{fields.outlet_z_m*1e3:.4g} mm"),
-            ("outlet opened at", f"{fields.outlet_open_time_s*1e3:.4g} ms" if fields.opened
-             else "never"),
-            ("arch closed the outlet at", f"{fields.outlet_close_time_s*1e3:.4g} ms"
-             if math.isfinite(fields.outlet_close_time_s) else "never (no blocked stage)"),
+            ("outlet opened at", _times_ms(opens) if opens.size else "never"),
+            ("arch closed the outlet at", _times_ms(closes) if closes.size
+             else "never (no blocked stage)"),
             ("probe depths", ", ".join(f"{z*1e3:.3g}" for z in fields.probe_z_m) + " mm"),
             ("p₀", f"{fields.p0_pa:.6g} Pa"), ("tube radius", f"{fields.tube_radius_m*1e3:.4g} mm"),
             ("grain density", f"{fields.grain_density_kg_m3:.5g} kg/m³")]

@@ -143,6 +143,9 @@ def test_released_arch_flows_again_and_the_next_one_stops_it(tmp_path):
         assert mass_out(t0, t1) > 10 * bead_kg                  # it flowed, every time
     for t1, t_next in zip(closes, list(opens[1:]) + [t[-1]]):
         assert mass_out(t_next - 0.5 * blocked_s, t_next) == 0.0   # shut, every time
+    from continuum.fields import load_fields
+    f_opens, f_closes = load_fields(tmp_path / "run").outlet_times_s()   # the diagrams' marks
+    assert np.array_equal(f_opens, opens) and np.array_equal(f_closes, closes)
     slabs = load_slabs(tmp_path / "run")
     assert np.allclose(slabs.extra["outlet_open_times_s"], opens)
     cycles = opening_cycle(slabs, 5, 10)
