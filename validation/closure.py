@@ -127,7 +127,10 @@ interval.
 *Intervals.* The independent units are release events (run × cycle): the slabs of one
 event share a rest reference, a drive history and correlated noise. Events are resampled
 with replacement (studentized bootstrap of the ratio; cluster-robust standard error);
-with fewer than 3 events the (event, slab) phases are the clusters, and with fewer than
+with fewer than 3 events the (event, slab) phases are the clusters. With 3 or more runs
+that hold several events each (``protocol.releases`` > 1) the runs are the clusters
+instead: a bed's events share its packing, so they are not independent of each other, and
+the interval must carry the bed-to-bed spread. With fewer than
 ``FEW_CLUSTERS`` clusters the interval is Student's t on n − 1 dof (three seeds of one
 release each: t₀.₉₇₅ = 4.3). Per-run and per-event
 estimates are tested for consistency by χ² against the pooled J (a group's error: its own
@@ -1466,7 +1469,8 @@ class SlabClosureResult:
     n_phases: int
     n_events: int
     n_runs: int
-    cluster_unit: str              # "event" (run × cycle) or "phase" when events are < 3
+    cluster_unit: str              # "run" (≥ 3 runs of several events), "event" (run ×
+                                   # cycle), or "phase" when events are < 3
     isotonic_deficit: np.ndarray
     isotonic_phi: np.ndarray
     per_run: tuple
@@ -1725,8 +1729,13 @@ def fit_release(samples: ReleaseSamples, settings: ReleaseSettings = ReleaseSett
         raise ParameterError("samples", f"{samples.n} release-phase samples",
                              "at least 10 (did the slabs move, and from rest?)")
     a, X = samples.acceleration_m_s2, samples.regressor_m_s2
-    cluster_unit = "event" if samples.n_events >= 3 else "phase"
-    key = samples.event if cluster_unit == "event" else samples.phase
+    n_runs = int(np.unique(samples.event_run).size)
+    if n_runs >= 3 and samples.n_events > n_runs:
+        cluster_unit, key = "run", samples.event_run[samples.event]
+    elif samples.n_events >= 3:
+        cluster_unit, key = "event", samples.event
+    else:
+        cluster_unit, key = "phase", samples.phase
     num, den = _group_sums(samples, key)
     J, se, _ = _ratio_se(num, den)
     stud, pct = _bootstrap(num, den, settings)

@@ -73,3 +73,61 @@ def test_the_plug_form_has_no_deficit_length():
         ReleaseSettings(form="plug", deficit_length_m=1e-3)
     with pytest.raises(ParameterError, match="form"):
         ReleaseSettings(form="block")
+
+
+def _released_column(eta_per_release, seed: int, n_slabs: int = 16) -> Slabs:
+    """:func:`_plug_column`'s column released several times (dem's ``protocol.releases``):
+    each release is 6 ms of suction from rest, ended by an arch (it decelerates to rest), then
+    6 ms at rest; release k accelerates at ``eta_per_release[k]`` × the extra air force."""
+    dt, h = 20e-6, 0.5e-3
+    n_rel = len(eta_per_release)
+    t_open = 2e-3 + 12e-3 * np.arange(n_rel)
+    t = np.arange(int(round((t_open[-1] + 12e-3) / dt))) * dt
+    mass = np.full(n_slabs, 2e-7)
+    z_ref = (np.arange(n_slabs) + 0.5) * h
+    shape = 3e-7 * (0.5 + z_ref / z_ref[-1])
+    suction = np.zeros(t.size, dtype=bool)
+    a = np.zeros(t.size)
+    for t0, eta in zip(t_open, eta_per_release):
+        up = (t >= t0) & (t < t0 + 6e-3)
+        down = (t >= t0 + 6e-3) & (t < t0 + 12e-3)
+        suction |= up
+        a[up] = eta * shape.sum() / mass.sum()
+        a[down & (t < t0 + 12e-3)] = 0.0
+        # the arch stops it in 3 ms: as fast a deceleration, then rest
+        stop = (t >= t0 + 6e-3) & (t < t0 + 9e-3)
+        a[stop] = -a[up][0] * 6e-3 / 3e-3
+    v = np.cumsum(a) * dt
+    rng = np.random.default_rng(seed)
+    extra = shape[None, :] * suction[:, None]
+    return Slabs(time_s=t, depth_m=z_ref[None, :] + np.cumsum(v)[:, None] * dt,
+                 velocity_m_s=v[:, None] + rng.normal(0.0, 2e-6, (t.size, n_slabs)),
+                 air_force_n=extra, pressure_gradient_pa_m=np.zeros((t.size, n_slabs)),
+                 count=np.full((t.size, n_slabs), 100), mass_kg=mass,
+                 volume_m3=mass / 2500.0, reference_depth_m=z_ref,
+                 reference_fraction=np.full(n_slabs, 0.58),
+                 outlet_pressure_pa=np.where(suction, -40.0, 0.0) + 1e5,
+                 outlet_open_time_s=float(t_open[0]), outlet_close_time_s=float(t_open[0] + 6e-3),
+                 tag_time_s=0.0, p0_pa=1e5, tube_radius_m=1.5e-3, grain_density_kg_m3=2500.0,
+                 section_length_m=n_slabs * h, gravity_m_s2=9.81,
+                 extra={"outlet_open_times_s": t_open, "outlet_close_times_s": t_open + 6e-3})
+
+
+def test_beds_with_several_releases_are_the_clusters_and_are_tested_against_each_other():
+    """Three beds of four releases each. Each bed's η is the mean of its own events and its
+    error comes from their spread; the pooled interval resamples beds (their events share the
+    bed). Beds that differ fail the beds' χ² and widen the interval; beds that do not, pass."""
+    spread = [0.02, -0.01, 0.01, -0.02]          # event-to-event spread within a bed
+    differ = [[eta + d for d in spread] for eta in (0.30, 0.35, 0.40)]
+    alike = [[0.35 + d for d in np.roll(spread, k)] for k in range(3)]
+    res_d = slab_closure([_released_column(e, seed=i) for i, e in enumerate(differ)], PLUG)
+    res_a = slab_closure([_released_column(e, seed=i) for i, e in enumerate(alike)], PLUG)
+    for res in (res_d, res_a):
+        assert res.n_events == 12 and res.cluster_unit == "run"
+        assert [g.n_clusters for g in res.per_run] == [4, 4, 4]
+    assert [g.j_closure for g in res_d.per_run] == pytest.approx([0.30, 0.35, 0.40], rel=0.02)
+    assert res_d.runs_test.p_value < 1e-3 and res_a.runs_test.p_value > 0.05
+    assert res_d.j_closure == pytest.approx(0.35, rel=0.03)
+    assert res_d.j_ci[0] < 0.35 < res_d.j_ci[1]
+    width = lambda r: r.j_ci[1] - r.j_ci[0]                     # noqa: E731
+    assert width(res_d) > 3 * width(res_a)
