@@ -90,6 +90,9 @@ arch after a blocked stage; it ends at the first change of the forcing or the ne
 and its reference is the rest just before it. Why: those rests, unlike an air-held stop,
 carry the bed's weight on contacts (arch, cone and wall), the state the closure starts from;
 several per bed make each bed's J a mean over independent events, with an error of its own.
+``rests`` keeps every release, the plugged one alone (``"plug"``) or the arch-blocked ones
+(``"arch"``): the two rests need not hold the bed alike (a poured bed hangs on its wall; a
+column stopped by an arch after flowing rests on it), so each can be fitted on its own.
 A slab is usable while it and its two neighbours hold every bead they had at tagging (the
 spacing uses the neighbours), half a window inside that span; the end slabs have no
 spacing.
@@ -135,7 +138,10 @@ the interval must carry the bed-to-bed spread. With fewer than
 release each: t₀.₉₇₅ = 4.3). Per-run and per-event
 estimates are tested for consistency by χ² against the pooled J (a group's error: its own
 cluster SE if it has ≥ 4 clusters, at least its share of the whole record's precision, ⊕
-its own smoothing bias). Stability (:func:`slab_stability`): time stride ×2 (window halved,
+its own smoothing bias). Runs of several events each are also tested against their own
+events' spread (``runs_anova``: one-way ANOVA F of the per-event J by run), which needs no
+error model: the χ² asks whether the runs differ by more than their errors say, the F
+whether they differ by more than a run's own events do. Stability (:func:`slab_stability`): time stride ×2 (window halved,
 same smoothing time), slab width ×2 (adjacent slabs merged), two disjoint halves of the
 runs (or alternate cycles of one run). Form (:func:`j_dependence`): J in quantile bins of the
 drive g_eff, the velocity, the deficit and the phase progress, with a χ² of constancy and
@@ -731,6 +737,8 @@ def j_stability(fields: Fields, strides=(1, 2, 4), bin_factors=(1, 2),
 # The Lagrangian, phase-aware estimator (module docstring, "Release phases").
 
 FORMS = ("closure", "plug")
+# which releases of a run the DEM settings fit (ReleaseSettings.rests)
+RESTS = ("all", "plug", "arch")
 # the fitted slope's name and the form, per ReleaseSettings.form
 FORM_SYMBOL = {"closure": "J", "plug": "η"}
 FORM_EQUATION = {"closure": "a = J (c_max − c) g_eff",
@@ -784,6 +792,9 @@ class ReleaseSettings:
     form : {"closure", "plug"}
         The paper's a = J (c_max − c) g_eff, or the plug form a = η (ḡ_eff − ḡ_eff,ref)
         (module docstring, "The plug form"; the fitted slope is then η).
+    rests : {"all", "plug", "arch"}
+        With ``cycles="opening"``: every release, only the one from the plugged rest, or only
+        those from an arch-blocked rest (``protocol.releases`` > 1; module docstring).
     """
 
     window_samples: int = 7
@@ -805,6 +816,7 @@ class ReleaseSettings:
     seed: int = 0
     deficit_length_m: float = 0.0
     form: str = "closure"
+    rests: str = "all"
 
     def __post_init__(self):
         require_range("window_samples", self.window_samples, 5, 10_001)
@@ -828,6 +840,10 @@ class ReleaseSettings:
         require_choice("drive", self.drive, ("force", "gradient"))
         require_choice("interval", self.interval, ("studentized", "percentile"))
         require_choice("form", self.form, FORMS)
+        require_choice("rests", self.rests, RESTS)
+        if self.rests != "all" and self.cycles != "opening":
+            raise ParameterError("rests", self.rests,
+                                 "'all' unless cycles = 'opening' (the rests are the openings')")
         if self.form == "plug" and self.deficit_length_m > 0:
             raise ParameterError("deficit_length_m", self.deficit_length_m,
                                  "0 with form='plug' (the plug form has no deficit)")
@@ -1372,6 +1388,8 @@ def release_samples(slabs, settings: ReleaseSettings = ReleaseSettings(), run: i
     slabs = _uniform_slabs(slabs)
     terms = _slab_terms(slabs, settings)
     phases = _two_pass_phases(terms, settings)
+    if settings.rests != "all":        # cycle 0 is the opening from the plugged rest
+        phases = [ph for ph in phases if (ph[0] == 0) == (settings.rests == "plug")]
     if window is not None and window != settings.window_samples:
         terms = _slab_terms(slabs, settings, window=window, cycles=terms.cycles,
                             rest=(terms.sigma_v, terms.sigma_a))
@@ -1483,6 +1501,9 @@ class SlabClosureResult:
     samples: ReleaseSamples | None = None
     settings: ReleaseSettings = ReleaseSettings()
     alt_samples: ReleaseSamples | None = None   # the samples at the narrower window
+    # the runs against their own events' spread (one-way ANOVA F of the per-event J by run;
+    # NaN unless ≥ 2 runs hold ≥ 2 events each): ConsistencyTest(F, runs − 1, p)
+    runs_anova: ConsistencyTest = ConsistencyTest(math.nan, 0, math.nan)
 
     def to_mapping(self) -> dict:
         """JSON types; the samples and the full isotonic curve are left out (the curve is
@@ -1516,6 +1537,22 @@ def _ratio_se(num, den):
         return j, math.nan, n
     var = n / (n - 1) * float(np.sum((num - j * den) ** 2)) / float(den.sum()) ** 2
     return j, math.sqrt(var), n
+
+
+def _anova(per_event) -> ConsistencyTest:
+    """One-way ANOVA of the events' J grouped by run: do the runs differ by more than the
+    events of one run differ from each other? F on (runs − 1, events − runs) dof; the dof
+    reported is the first. Runs with fewer than 2 events are left out."""
+    from scipy import stats
+    groups = {}
+    for g in per_event:
+        if math.isfinite(g.j_closure):
+            groups.setdefault(g.run, []).append(g.j_closure)
+    groups = [v for v in groups.values() if len(v) >= 2]
+    if len(groups) < 2:
+        return ConsistencyTest(math.nan, 0, math.nan)
+    res = stats.f_oneway(*groups)
+    return ConsistencyTest(float(res.statistic), len(groups) - 1, float(res.pvalue))
 
 
 def _chi2(values, ses, pooled) -> ConsistencyTest:
@@ -1784,6 +1821,7 @@ def fit_release(samples: ReleaseSamples, settings: ReleaseSettings = ReleaseSett
         n_runs=int(runs.size), cluster_unit=cluster_unit, isotonic_deficit=ds,
         isotonic_phi=phi, per_run=tuple(per_run), per_event=tuple(per_event),
         runs_test=runs_test, events_test=events_test, dependence=dependence,
+        runs_anova=_anova(per_event),
         phase_end_counts=counts, cycles_without_rest=samples.cycles_without_rest,
         samples=samples if keep_samples else None, settings=settings)
 

@@ -206,9 +206,10 @@ def _verdict(res: SlabClosureResult, stab: SlabStability | None) -> str:
     lines = []
     half = 0.5 * (res.j_ci[1] - res.j_ci[0])
     ident = res.j_ci[0] > 0 and half <= 0.25 * abs(res.j_closure)
-    lines.append(f'<p class="{"ok" if ident else "warn"}">J = {_fmt(res.j_closure)} '
+    sym = FORM_SYMBOL[res.settings.form]
+    lines.append(f'<p class="{"ok" if ident else "warn"}">{sym} = {_fmt(res.j_closure)} '
                  f'(95 % {_ci(res.j_ci)}, half-width {_fmt(100 * half / abs(res.j_closure), 3)}'
-                 f' % of J): {"identified" if ident else "not identified"} by the interval '
+                 f' % of {sym}): {"identified" if ident else "not identified"} by the interval '
                  f'criterion (excludes zero, half-width ≤ 25 %).</p>')
     if math.isfinite(res.runs_test.p_value):
         ok = res.runs_test.p_value > 0.05
@@ -216,13 +217,19 @@ def _verdict(res: SlabClosureResult, stab: SlabStability | None) -> str:
         lines.append(f'<p class="{"ok" if ok else "warn"}">Runs {word}'
                      f': χ² = {_fmt(res.runs_test.statistic, 3)} for {res.runs_test.dof} dof, '
                      f'p = {_fmt(res.runs_test.p_value, 2)}.</p>')
+    if math.isfinite(res.runs_anova.p_value):
+        ok = res.runs_anova.p_value > 0.05
+        lines.append(f'<p class="{"ok" if ok else "warn"}">Runs '
+                     f'{"within" if ok else "beyond"} their own events\' spread: one-way ANOVA '
+                     f'F = {_fmt(res.runs_anova.statistic, 3)} for {res.runs_anova.dof} dof, '
+                     f'p = {_fmt(res.runs_anova.p_value, 2)}.</p>')
     worst = min(res.dependence, key=lambda d: d.constancy.p_value
                 if math.isfinite(d.constancy.p_value) else 1.0)
     if math.isfinite(worst.constancy.p_value) and worst.constancy.p_value < 0.01:
-        lines.append(f'<p class="warn">J depends on the {worst.variable} (χ² p = '
+        lines.append(f'<p class="warn">{sym} depends on the {worst.variable} (χ² p = '
                      f'{_fmt(worst.constancy.p_value, 2)}, change across the bins '
-                     f'{_fmt(100 * worst.relative_change, 2)} % of J): the linear closure has '
-                     f'the wrong form here; see the monotone fit and the held-out R².</p>')
+                     f'{_fmt(100 * worst.relative_change, 2)} % of {sym}): the linear form has '
+                     f'the wrong shape here; see the monotone fit and the held-out R².</p>')
     else:
         lines.append('<p class="ok">No significant dependence of J on the drive, the '
                      'velocity, the deficit or the phase progress (all χ² p ≥ 0.01).</p>')
@@ -325,8 +332,11 @@ def write_closure_report(runs, out: str | os.PathLike,
               _table([("runs", _fmt(res.runs_test.statistic, 4), str(res.runs_test.dof),
                        _fmt(res.runs_test.p_value, 3)),
                       ("release events", _fmt(res.events_test.statistic, 4),
-                       str(res.events_test.dof), _fmt(res.events_test.p_value, 3))],
-                     ("groups", "χ²", "dof", "p")),
+                       str(res.events_test.dof), _fmt(res.events_test.p_value, 3)),
+                      ("runs against their events' spread (one-way ANOVA: F)",
+                       _fmt(res.runs_anova.statistic, 4), str(res.runs_anova.dof),
+                       _fmt(res.runs_anova.p_value, 3))],
+                     ("groups", "χ² (or F)", "dof", "p")),
               "<h3>Per run</h3>", _table(_group_rows(res.per_run, form), _group_header(form)),
               "<h3>Per release event</h3>", _table(_group_rows(res.per_event, form),
                                                    _group_header(form)),
@@ -505,14 +515,14 @@ def write_campaign_report(points, out: str | os.PathLike,
         rows.append([_fmt(p.parameters[k]) if k in p.parameters else "—" for k in names] +
                     ([_fmt(r.j_closure), _ci(r.j_ci), _fmt(half, 3), _fmt(r.r2, 3),
                       _fmt(r.r2_isotonic, 3), str(r.n_runs), str(r.n_events),
-                      _fmt(r.runs_test.p_value, 3),
+                      _fmt(r.runs_test.p_value, 3), _fmt(r.runs_anova.p_value, 3),
                       ("—" if p.stability is None else
                        '<span class="ok">yes</span>' if p.stability.stable else
                        '<span class="warn">no</span>'), ""]
-                     if r else ["—"] * 9 + [html.escape(p.error)]))
+                     if r else ["—"] * 10 + [html.escape(p.error)]))
     parts += ['<section id="points"><h2>Points</h2>',
               _table(rows, (*names, sym, "95 %", "half-width [%]", "R²", "R² monotone",
-                            "runs", "events", "runs χ² p", "stable", "error"),
+                            "runs", "events", "runs χ² p", "runs F p", "stable", "error"),
                      left=len(names)),
               "</section>"]
     if stability:

@@ -47,19 +47,19 @@ def _report(args) -> int:
     return 0
 
 
-def _release_settings(deficit_length_m: float, form: str = "closure"):
-    """DEM_RELEASE_SETTINGS with ``--deficit-length-m`` and ``--form`` (validated before any
-    reading)."""
+def _release_settings(deficit_length_m: float, form: str = "closure", rests: str = "all"):
+    """DEM_RELEASE_SETTINGS with ``--deficit-length-m``, ``--form`` and ``--rests``
+    (validated before any reading)."""
     import dataclasses
 
     from continuum.validate import ParameterError
     from .closure import DEM_RELEASE_SETTINGS
     try:
         return dataclasses.replace(DEM_RELEASE_SETTINGS, deficit_length_m=deficit_length_m,
-                                   form=form)
+                                   form=form, rests=rests)
     except ParameterError as err:
         raise err.renamed({"deficit_length_m": "--deficit-length-m",
-                           "form": "--form"}) from None
+                           "form": "--form", "rests": "--rests"}) from None
 
 
 def _campaign_closure(batch_dir, settings) -> int:
@@ -79,9 +79,10 @@ def _campaign_closure(batch_dir, settings) -> int:
     if not points:
         print(f"granpipe: error: {batch_dir} has no finished run", file=sys.stderr)
         return 2
-    # one page per form, so that both can sit side by side in the batch directory
-    out = Path(batch_dir) / ("closure.html" if settings.form == "closure"
-                             else f"closure_{settings.form}.html")
+    # one page per form and choice of rests, so that they sit side by side in the directory
+    name = "closure" + ("" if settings.form == "closure" else f"_{settings.form}") \
+        + ("" if settings.rests == "all" else f"_{settings.rests}")
+    out = Path(batch_dir) / f"{name}.html"
     write_campaign_report([(dict(k), runs) for k, runs in points.items()], out,
                           settings, parameters=swept or None)
     print(out)
@@ -112,7 +113,7 @@ def _slab_closure(run_dir, settings):
 
 def _closure(args) -> int:
     from .batch import is_batch_dir
-    release = _release_settings(args.deficit_length_m, args.form)
+    release = _release_settings(args.deficit_length_m, args.form, args.rests)
     if is_batch_dir(args.run_dir):
         return _campaign_closure(args.run_dir, release)
     from continuum.validate import ParameterError
@@ -261,6 +262,11 @@ def register(subparsers) -> None:
                         "answering as one body to the change of the air force since its rest "
                         "(validation/closure.py); on a batch directory the plug page is "
                         "DIR/closure_plug.html")
+    p.add_argument("--rests", choices=("all", "plug", "arch"), default="all",
+                   help="which releases to fit: every one (default), only the one from the "
+                        "plugged rest, or only those from an arch-blocked rest (a run with "
+                        "protocol.releases > 1); on a batch directory a choice other than all "
+                        "adds _plug or _arch to the page's name")
     p.set_defaults(handler=_closure)
 
     p = subparsers.add_parser(

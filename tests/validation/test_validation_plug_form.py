@@ -127,7 +127,23 @@ def test_beds_with_several_releases_are_the_clusters_and_are_tested_against_each
         assert [g.n_clusters for g in res.per_run] == [4, 4, 4]
     assert [g.j_closure for g in res_d.per_run] == pytest.approx([0.30, 0.35, 0.40], rel=0.02)
     assert res_d.runs_test.p_value < 1e-3 and res_a.runs_test.p_value > 0.05
+    assert res_d.runs_anova.p_value < 1e-3 and res_a.runs_anova.p_value > 0.05
+    assert res_d.runs_anova.dof == 2
     assert res_d.j_closure == pytest.approx(0.35, rel=0.03)
     assert res_d.j_ci[0] < 0.35 < res_d.j_ci[1]
     width = lambda r: r.j_ci[1] - r.j_ci[0]                     # noqa: E731
     assert width(res_d) > 3 * width(res_a)
+
+
+def test_rests_pick_the_plugged_release_or_the_arch_ones():
+    """``rests``: the first release (from the plugged rest) alone, or the later ones."""
+    etas = [0.30, 0.50, 0.52, 0.48]              # the plugged release differs from the others
+    column = _released_column(etas, seed=7)
+    plug = slab_closure([column], dataclasses.replace(PLUG, rests="plug"))
+    arch = slab_closure([column], dataclasses.replace(PLUG, rests="arch"))
+    assert plug.n_events == 1 and plug.j_closure == pytest.approx(0.30, rel=0.02)
+    assert arch.n_events == 3 and arch.j_closure == pytest.approx(0.50, rel=0.02)
+    with pytest.raises(ParameterError, match="rests"):
+        ReleaseSettings(rests="arch")            # only with cycles = "opening"
+    with pytest.raises(ParameterError, match="rests"):
+        dataclasses.replace(PLUG, rests="blocked")
