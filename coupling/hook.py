@@ -262,6 +262,15 @@ class AirCoupling:
         # it get LIGGGHTS' implicit fix's field names)
         self.native_force = False
 
+    def __setstate__(self, state):
+        """A hook pickled in a checkpoint by an earlier version lacks the lists of openings
+        and closings: start them from the single times it has."""
+        for key in ("open", "close"):
+            single = state.get(f"outlet_{key}_time_s", math.nan)
+            state.setdefault(f"outlet_{key}_times_s",
+                             [single] if single == single else [])
+        self.__dict__.update(state)
+
     # ------------------------------------------------------------------ StepHook
     def commands(self) -> list[str]:
         self.native_force = native_force_available()

@@ -32,8 +32,8 @@ Stages (SPEC §6):
    runs up the flowing column from that arch.
 7. **reopen** (``protocol.releases`` > 1) — the arch's beads go back into the integrator and
    stages 5–6 repeat, ``releases`` times in all: each release after the first starts from
-   the rest a blockage left, a bed whose weight is on the arch and the wall again (as in the
-   paper's intermittent flow), which gives several release events per poured bed.
+   the rest a blockage left, a column at rest on the arch (as in the paper's intermittent
+   flow), which gives several release events per poured bed.
 
 Rolling resistance: ``epsd2`` (``material.rolling_model``; ``cdt`` and ``none`` on request),
 although the Debian build's whitelist of optimized contact templates lacks the combination and

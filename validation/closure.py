@@ -89,7 +89,7 @@ the one from the plugged rest, and with ``protocol.releases`` > 1 each reopening
 arch after a blocked stage; it ends at the first change of the forcing or the next closing,
 and its reference is the rest just before it. Why: those rests, unlike an air-held stop,
 carry the bed's weight on contacts (arch, cone and wall), the state the closure starts from;
-several per bed make each bed's J a mean over independent events, with an error of its own.
+several per bed give each bed's J an error from its own events.
 ``rests`` keeps every release, the plugged one alone (``"plug"``) or the arch-blocked ones
 (``"arch"``): the two rests need not hold the bed alike (a poured bed hangs on its wall; a
 column stopped by an arch after flowing rests on it), so each can be fitted on its own.

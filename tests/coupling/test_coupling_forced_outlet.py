@@ -152,3 +152,22 @@ def test_steady_flow_through_a_narrowing_column():
     # the discrete conductances are exact for the bins' mean areas; the narrowest bins are
     # coarse against the cone's 1/A, which bounds the agreement at the bottom
     assert np.max(np.abs(col.pressure_pa - expected)) / 20.0 < 0.03
+
+
+def test_hook_records_every_opening_and_keeps_the_first_as_the_forcings_clock():
+    """protocol.releases > 1: the forcing runs on from the first opening; every opening and
+    closing is recorded, also by a hook pickled (in a checkpoint) before the lists existed."""
+    import pickle
+
+    from coupling.hook import AirCoupling
+    hook = AirCoupling.__new__(AirCoupling)           # the stage bookkeeping alone
+    hook.__setstate__({"outlet_open_time_s": math.nan, "outlet_close_time_s": math.nan})
+    for stage, t in (("flow", 0.08), ("blocked", 0.10), ("flow", 0.12), ("blocked", 0.14)):
+        hook.stage_started(stage, t)
+    assert hook.outlet_open_time_s == 0.08 and hook.outlet_close_time_s == 0.10
+    assert hook.outlet_open_times_s == [0.08, 0.12] and hook.outlet_close_times_s == [0.10, 0.14]
+    old = AirCoupling.__new__(AirCoupling)
+    old.__dict__.update({"outlet_open_time_s": 0.08, "outlet_close_time_s": math.nan})
+    resumed = pickle.loads(pickle.dumps(old))
+    resumed.stage_started("blocked", 0.10)
+    assert resumed.outlet_open_times_s == [0.08] and resumed.outlet_close_times_s == [0.10]
