@@ -141,9 +141,9 @@ cluster SE if it has ≥ 4 clusters, at least its share of the whole record's pr
 its own smoothing bias). Runs of several events each are also tested against their own
 events' spread (``runs_anova``: one-way ANOVA F of the per-event J by run), which needs no
 error model: the χ² asks whether the runs differ by more than their errors say, the F
-whether they differ by more than a run's own events do. Stability (:func:`slab_stability`): time stride ×2 (window halved,
-same smoothing time), slab width ×2 (adjacent slabs merged), two disjoint halves of the
-runs (or alternate cycles of one run). Form (:func:`j_dependence`): J in quantile bins of the
+whether they differ by more than a run's own events do. Stability (:func:`slab_stability`):
+time stride ×2 (window halved, same smoothing time), slab width ×2 (adjacent slabs
+merged), two disjoint halves of the runs (or alternate cycles of one run). Form (:func:`j_dependence`): J in quantile bins of the
 drive g_eff, the velocity, the deficit and the phase progress, with a χ² of constancy and
 a weighted trend — a J that depends on the drive, the velocity or the phase shows here.
 
@@ -872,12 +872,12 @@ class ReleaseSettings:
         return self.takeover_samples or self.window_samples // 2 + 1
 
 
-# What a DEM run is analysed with: the releases from the plugged rest and from the arch-
-# blocked rests (beds whose contacts carry their weight, the closure's static packing),
-# ended at each slab's largest speed — a
-# DEM record's a is noisy from its first sample, and the releases that follow an air-held
-# stop start with a ≈ Δg_eff at zero deficit (the closure's form does not hold there; the
-# forced cycles are fitted beside it with ``cycles="forcing"`` to show it).
+# What a DEM run is analysed with: the releases from the plugged rest and from the
+# arch-blocked rests (beds whose contacts carry their weight, the closure's static packing),
+# ended at each slab's largest speed — a DEM record's a is noisy from its first sample, and
+# the releases that follow an air-held stop start with a ≈ Δg_eff at zero deficit (the
+# closure's form does not hold there; the forced cycles are fitted beside it with
+# ``cycles="forcing"`` to show it).
 DEM_RELEASE_SETTINGS = ReleaseSettings(window_samples=11, cycles="opening",
                                        phase_end="velocity_peak")
 
