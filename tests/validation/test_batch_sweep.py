@@ -54,13 +54,20 @@ def test_a_key_added_later_at_its_legacy_value_keeps_finished_runs_finished():
     a different run."""
     from dem.config import LEGACY_PROTOCOL
 
-    a = sweep_from_mapping({"base": BASE}).runs[0]
+    # per key: a run, and the same run with a valid non-legacy value of the key (releases > 1
+    # needs a blocked stage to reopen)
+    blocked = {"protocol.blocked_s": 0.01}
+    changed = {"fill_velocity_m_s": ({}, {"protocol.fill_velocity_m_s": 0.05}),
+               "releases": (blocked, {**blocked, "protocol.releases": 2})}
+    assert set(changed) == set(LEGACY_PROTOCOL)
     for key, legacy in LEGACY_PROTOCOL.items():
+        reference, other = changed[key]
+        a = sweep_from_mapping({"base": BASE, "runs": [reference]}).runs[0]
         before = {t: dict(v) for t, v in a.config.items()}
         del before["protocol"][key]                   # the resolved config of an older version
         assert canonical_hash(before, {}) == a.config_hash
-        other = sweep_from_mapping({"base": BASE, "runs": [{f"protocol.{key}": legacy * 0.5}]})
-        assert other.runs[0].config_hash != a.config_hash
+        b = sweep_from_mapping({"base": BASE, "runs": [other]}).runs[0]
+        assert b.config_hash != a.config_hash
 
 
 @pytest.mark.parametrize("data, name_part", [
