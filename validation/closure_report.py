@@ -475,7 +475,7 @@ def write_campaign_report(points, out: str | os.PathLike,
                 'force since its rest; validation/closure.py, "The plug form").'
                 if settings.form == "plug" else " (the paper's local closure).") + '</p>',
              '<p class="note">Each point pools the release phases of its runs '
-             '(validation/closure.py); intervals resample whole release events. Along each '
+             '(validation/closure.py); intervals resample whole release events (whole runs, when each holds several). Along each '
              'parameter the other parameters are held at their base value (the most common '
              'one).</p>']
     for name in parameters:
