@@ -88,6 +88,7 @@ import math
 import os
 import socket
 import sys
+import threading
 import time
 import uuid
 from pathlib import Path
@@ -97,7 +98,7 @@ from continuum.files import atomic_target
 from continuum.validate import ParameterError, load_toml
 
 __all__ = ["RunSpec", "Sweep", "load_sweep", "sweep_from_mapping", "execute_run", "run_batch",
-           "run_is_complete", "collect_results", "write_results", "BatchOutcome",
+           "run_is_complete", "reanalyse_run", "collect_results", "write_results", "BatchOutcome",
            "is_batch_dir", "MANIFEST", "RUN_OPTION_KEYS"]
 
 MANIFEST = "batch.json"
@@ -473,6 +474,19 @@ def analyse_run(run_dir) -> dict:
     return out
 
 
+def reanalyse_run(run_dir) -> dict:
+    """Recompute a complete run's metrics (and its twin.html) with the analysis installed now,
+    without the engine. result.json keeps its hashes, so the run stays complete, and records
+    when it was re-analysed. Returns the metrics."""
+    run_dir = Path(run_dir)
+    result = _read_json(run_dir / RESULT)
+    if not isinstance(result, dict):
+        raise ParameterError("RUN_DIR", str(run_dir), f"a complete run (with a readable {RESULT})")
+    metrics = analyse_run(run_dir)
+    _write_json(run_dir / RESULT, dict(result, metrics=metrics, reanalysed=_now()))
+    return metrics
+
+
 def _twin_metrics(run_dir: Path, notes: list) -> dict:
     """The section's continuum twin (a few seconds): ``twin.html`` in the run directory and
     the medians of its cycles for the results table; a failure is a note, never raised."""
@@ -549,11 +563,19 @@ def expected_cost(spec: RunSpec) -> float:
     return bead_count(cfg) * steps / max(1, spec.np)
 
 
+# A batch with MPI runs has one worker process whose threads run several tasks at once
+# (_open_client); matplotlib is not thread-safe (two figures drawn at once fail in its
+# mathtext parser), so the analyses of one process, and their imports, take turns. The
+# engines run in child processes and do not wait on it.
+_ANALYSIS_LOCK = threading.Lock()
+
+
 def _import_analysis() -> None:
     """Import what :func:`analyse_run` needs (closure, fronts, the twin and its report: seconds
     in a fresh worker), in a thread while the engine runs in its child process."""
     try:
-        from . import analysis, twin, twin_report  # noqa: F401
+        with _ANALYSIS_LOCK:         # matplotlib builds its parsers on import
+            from . import analysis, twin, twin_report  # noqa: F401
     except Exception:  # noqa: BLE001 — the analysis itself reports any real problem later
         pass
 
@@ -618,7 +640,6 @@ def execute_run(spec: dict, out_dir: str, cache_dir: str | None, analyse: bool =
         t0 = time.perf_counter()
         if analyse:
             # the worker waits on the engine's child process: import the analysis meanwhile
-            import threading
             threading.Thread(target=_import_analysis, name="granpipe-import-analysis",
                              daemon=True).start()
         cfg = config_from_mapping(spec["config"])
@@ -651,7 +672,8 @@ def execute_run(spec: dict, out_dir: str, cache_dir: str | None, analyse: bool =
             return {"dirname": spec["dirname"], "state": "failed", "wall_s": status["wall_s"],
                     "error": status["error_line"] or status["error"]}
         wall = time.perf_counter() - t0
-        metrics = analyse_run(run_dir) if analyse else {}
+        with _ANALYSIS_LOCK:
+            metrics = analyse_run(run_dir) if analyse else {}
         _write_json(run_dir / RESULT, {"config_hash": h, "summary_sha256": _sha256_file(run_dir / "summary.json"),
                                        "metrics": metrics, "batch_wall_s": wall, "finished": _now()})
         status.update({"state": "done", "finished": _now(), "finished_epoch_s": time.time(),
@@ -758,7 +780,8 @@ def _open_client(scheduler: str | None, workers: int | None, core_slots: bool = 
 
 # Long by design: one scheduler loop (submit, collect, display, retry) over the shared futures.
 def run_batch(sweep: Sweep, out_dir, *, scheduler: str | None = None, workers: int | None = None,
-              retry_failed: bool = False, stream=None, client=None) -> BatchOutcome:
+              retry_failed: bool = False, stream=None, client=None,
+              reanalyse: bool = False) -> BatchOutcome:
     """Run (or resume) every run of ``sweep`` into ``out_dir`` on Dask; write the results table.
 
     Parameters
@@ -778,6 +801,9 @@ def run_batch(sweep: Sweep, out_dir, *, scheduler: str | None = None, workers: i
         Progress display (default stderr).
     client : distributed.Client or None
         Use this client instead of creating one.
+    reanalyse : bool
+        Recompute the metrics (result.json) and twin.html of the runs already complete with the
+        analysis installed now (:func:`reanalyse_run`), without the engine.
     """
     if workers is not None and (not isinstance(workers, int) or workers < 1):
         raise ParameterError("--workers", workers, "an integer >= 1")
@@ -794,7 +820,7 @@ def run_batch(sweep: Sweep, out_dir, *, scheduler: str | None = None, workers: i
         require_output_dir("--out", out_dir)
         with BatchLock(out_dir):
             return _run_batch_locked(sweep, out_dir, scheduler, workers, retry_failed, stream,
-                                     client, t0, t_start_epoch)
+                                     client, t0, t_start_epoch, reanalyse)
     finally:
         if own_client:
             client.close()
@@ -857,7 +883,7 @@ class BatchLock:
 
 
 def _run_batch_locked(sweep, out_dir, scheduler, workers, retry_failed, stream, client, t0,
-                      t_start_epoch) -> BatchOutcome:
+                      t_start_epoch, reanalyse=False) -> BatchOutcome:
     cache_dir = Path(sweep.cache_dir) if sweep.cache_dir else Path("packings")
     if not cache_dir.is_absolute():
         cache_dir = out_dir / cache_dir
@@ -871,6 +897,11 @@ def _run_batch_locked(sweep, out_dir, scheduler, workers, retry_failed, stream, 
         stream.write(f"granpipe batch: {len(skipped_done)} run(s) already complete (verified), "
                      f"{len(skipped_failed)} failed run(s) skipped"
                      f"{' (use --retry-failed)' if skipped_failed else ''}\n")
+    if reanalyse and sweep.analyse:
+        for k, r in enumerate(skipped_done, 1):
+            stream.write(f"granpipe batch: re-analysing {r.dirname} ({r.label}), "
+                         f"{k}/{len(skipped_done)}\n")
+            reanalyse_run(out_dir / r.dirname)
     done, failed = len(skipped_done), len(skipped_failed)
     mpi = any(r.np > 1 for r in todo)
     if mpi and scheduler is None and client is None:
@@ -903,7 +934,6 @@ def _run_batch_locked(sweep, out_dir, scheduler, workers, retry_failed, stream, 
                 futures[fut] = r
             pending = set(futures)
             # the results table's pandas, imported while the runs go rather than after them
-            import threading
             threading.Thread(target=_import_table, name="granpipe-import-pandas", daemon=True).start()
             run_walls, first_seen = [], {}
             ac = as_completed(list(futures))

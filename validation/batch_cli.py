@@ -36,7 +36,7 @@ def _batch(args) -> int:
                              default=str))
         return 0
     outcome = run_batch(sweep, args.out, scheduler=args.scheduler, workers=args.workers,
-                        retry_failed=args.retry_failed)
+                        retry_failed=args.retry_failed, reanalyse=args.reanalyse)
     if not args.no_report:
         from .batch_report import write_batch_report
         html_path = write_batch_report(args.out)
@@ -70,6 +70,9 @@ def register(subparsers) -> None:
     p.add_argument("--workers", type=int, default=None, metavar="N",
                    help="LocalCluster worker processes (default: number of cores)")
     p.add_argument("--retry-failed", action="store_true", help="recompute runs that failed before")
+    p.add_argument("--reanalyse", action="store_true",
+                   help="recompute the metrics and twin.html of runs already complete with the "
+                        "analysis installed now (the engine is not rerun)")
     p.add_argument("--dry-run", action="store_true", help="validate the sweep and list its runs")
     p.add_argument("--no-report", action="store_true", help="skip the HTML report")
     p.add_argument("--json", action="store_true",

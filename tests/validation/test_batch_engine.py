@@ -102,6 +102,20 @@ def test_batch_completes_and_a_crashing_run_fails_alone(tmp_path):
     status = json.loads((out / bad.dirname / "status.json").read_text())
     assert res3.n_failed == 1 and len(status["attempts"]) == 1  # retried, history kept
 
+    # --reanalyse: the metrics of complete runs recomputed without the engine (summary.json
+    # untouched), the run still complete; the same code gives back the same metrics
+    first = out / sweep.runs[0].dirname
+    result = json.loads((first / "result.json").read_text())
+    kept = result["metrics"]
+    summary_sha = _sha(first / "summary.json")
+    (first / "result.json").write_text(json.dumps(dict(result, metrics={"j": -1.0})))
+    res4 = run_batch(sweep, out, workers=1, reanalyse=True)
+    assert (res4.n_skipped, res4.n_done) == (3, 3)
+    again = json.loads((first / "result.json").read_text())
+    assert "reanalysed" in again and _sha(first / "summary.json") == summary_sha
+    assert run_state(first, sweep.runs[0].config_hash) == "done"
+    assert json.dumps(again["metrics"], sort_keys=True) == json.dumps(kept, sort_keys=True)
+
 
 def _session_pids(sid):
     pids = []
