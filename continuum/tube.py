@@ -87,6 +87,8 @@ Boundaries
   equation, :func:`outlet_air_flux`). Optional hysteresis: once stopped, restart only when
   g_eff/g ≥ ``outlet_restart_g_ratio`` (arch strength; 0 = Beverloo, no hysteresis).
   ``outlet_law="beverloo"`` keeps the pressure-blind law above, with p_out half a cell below.
+- optional arch (``outlet_held_s``): in the given windows no grain leaves, whatever the law
+  says, and air still crosses the orifice (the twin of a DEM run's arch-blocked stages).
 - optional forcing: a periodic air mass source in one cell near the outlet (injection and
   suction, SPEC §2 last item).
 - optional outlet pressure forcing (``outlet_forcing``): the outside pressure below the
@@ -254,6 +256,12 @@ class TubeParams:
         only when g_eff/g reaches this value (an arch over the orifice must be loaded beyond
         its strength to break; > 1 means an overpressure above p_out is needed). 0 (default):
         no hysteresis, as in Beverloo's law. Not from SPEC or DEM: runs that use it say so.
+    outlet_held_s : tuple of (float, float)
+        Windows (start, end), s since the opening, in which an arch holds the grains at the
+        constriction: no grain leaves, whatever the outlet law says, while air still crosses
+        the orifice by Darcy flow through the arch's packing. The twin of a DEM run with
+        ``protocol.blocked_s`` stages, whose arch beads are frozen in the cone. Sorted, not
+        overlapping; an end may be ``math.inf``. Empty (default): never held.
     hopper_flux_max_m_s : float or None
         Maximum superficial grain flux the hopper supplies, m/s (None: unlimited).
     hopper_pressure_pa : float or None
@@ -312,6 +320,7 @@ class TubeParams:
     outlet_pressure_length_m: float | None = None
     outlet_area_fraction: float | None = None
     outlet_restart_g_ratio: float = 0.0
+    outlet_held_s: tuple = ()
     hopper_flux_max_m_s: float | None = None
     hopper_pressure_pa: float | None = None
     closed_ends: bool = False
@@ -360,6 +369,7 @@ class TubeParams:
         if self.outlet_area_fraction is not None:
             require_range("outlet_area_fraction", self.outlet_area_fraction, 0.0, 1.0, lo_open=True)
         require_range("outlet_restart_g_ratio", self.outlet_restart_g_ratio, 0.0, 10.0)
+        self._validate_outlet_held()
         if self.hopper_flux_max_m_s is not None:
             require_range("hopper_flux_max_m_s", self.hopper_flux_max_m_s, 0.0, 10.0)
         if self.hopper_pressure_pa is not None:
@@ -373,6 +383,25 @@ class TubeParams:
         require_range("mobility_length_m", self.mobility_length_m, 0.0, 1.0)
         require_range("cfl", self.cfl, 0.0, 0.9, lo_open=True)
         require_positive("dt_max_s", self.dt_max_s)
+
+    def _validate_outlet_held(self) -> None:
+        allowed = "(start, end) pairs of times since the opening, s, 0 ≤ start < end, sorted " \
+                  "and not overlapping (an end may be inf)"
+        try:
+            windows = tuple((float(a), float(b)) for a, b in self.outlet_held_s)
+        except (TypeError, ValueError):
+            raise ParameterError("outlet_held_s", self.outlet_held_s, allowed) from None
+        last = 0.0
+        for a, b in windows:
+            if not (math.isfinite(a) and a >= last and b > a) or math.isnan(b):
+                raise ParameterError("outlet_held_s", self.outlet_held_s, allowed)
+            last = b
+        object.__setattr__(self, "outlet_held_s", windows)
+
+    def outlet_held_arguments(self) -> tuple:
+        """The held windows as :func:`advance_tube`'s (held_t0, held_t1) arrays, s."""
+        w = np.asarray(self.outlet_held_s, dtype=float).reshape(-1, 2)
+        return np.ascontiguousarray(w[:, 0]), np.ascontiguousarray(w[:, 1])
 
     def _validate_outlet_forcing(self) -> None:
         defaults = {f.name: f.default for f in dataclasses.fields(self)}
@@ -629,7 +658,7 @@ def advance_tube(c, m, p, v, t, t_end,
                  forcing_amp, forcing_period, forcing_cell, mob_len, cfl, dt_max,
                  out_law, ell_o, area_o, restart_ratio,
                  out_kind, out_amp, out_offset, out_period, out_duty, out_phase,
-                 out_table_t, out_table_dp,
+                 out_table_t, out_table_dp, held_t0, held_t1,
                  work, accum, darcy_face_accum, outlet_state):
     """Advance the tube state from t to t_end in place; return (t, n_steps).
 
@@ -660,6 +689,9 @@ def advance_tube(c, m, p, v, t, t_end,
         table times (s) and δp (Pa). The outside pressure at the end of each step,
         p_out = p₀ + δp(t + dt), is what the implicit outlet law and the implicit Darcy stage
         see below the bottom cell.
+    held_t0, held_t1 : (w,) float arrays
+        Windows (s) in which an arch holds the grains at the outlet (``outlet_held_s``): a
+        step whose midpoint lies in one passes no grain out; air still crosses the orifice.
     work : (14, N+1) float array
         Scratch space.
     accum : (8,) float array
@@ -774,7 +806,12 @@ def advance_tube(c, m, p, v, t, t_end,
             vn[f] = vnew
 
         # ---- 2. grain fluxes with the jamming limiter (sweep from the bottom up) --------
-        if closed:
+        held = False
+        t_mid = t + 0.5 * dt
+        for w in range(held_t0.shape[0]):
+            if held_t0[w] <= t_mid < held_t1[w]:
+                held = True
+        if closed or held:
             G[n] = 0.0
         elif out_law == 0:
             cb = c[n - 1]
@@ -928,7 +965,7 @@ def advance_tube(c, m, p, v, t, t_end,
 
 
 def kernel_arguments(params: TubeParams) -> tuple:
-    """The arguments of :func:`advance_tube` after t_end, in order (dz .. out_table_dp)."""
+    """The arguments of :func:`advance_tube` after t_end, in order (dz .. held_t1)."""
     n = params.n_cells
     if params.forcing_amplitude_m_s != 0.0 and not params.closed_ends:
         z_f = params.forcing_height_m if params.forcing_height_m is not None else params.tube_length_m - 0.01
@@ -947,7 +984,8 @@ def kernel_arguments(params: TubeParams) -> tuple:
             float(params.mobility_length_m), float(params.cfl), float(params.dt_max_s),
             1 if params.outlet_law == "air" else 0,
             params.orifice_length_m, params.orifice_area_fraction,
-            float(params.outlet_restart_g_ratio)) + params.outlet_forcing_arguments()
+            float(params.outlet_restart_g_ratio)) + params.outlet_forcing_arguments() \
+        + params.outlet_held_arguments()
 
 
 class TubeStepper:

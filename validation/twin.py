@@ -19,6 +19,9 @@ The twin's parameters (:func:`twin_setup`), each from the run directory
   averaged back onto those bins, so both records are read at the same resolution;
 - outlet: the air law of continuum/tube.py at the DEM's aperture δ (``[geometry] aperture_m``),
   its Beverloo q_B unless ``outlet_flux_m_s`` is given;
+- the arch: each of the DEM's blocked stages (``protocol.blocked_s``, from a closing of the
+  outlet to the next opening) holds the twin's outlet too (``outlet_held_s``): no grain
+  leaves while air crosses the orifice, as through the DEM's frozen arch beads;
 - forcing: the ``[air]`` outlet forcing (waveform, amplitude, offset, period, duty, phase,
   table) on top of its ``bottom_pressure_pa``, ``top_pressure_pa`` as the hopper's pressure,
   the DEM's p₀, γ, bead diameter, viscosity (a closed end is refused: the twin's are open);
@@ -26,7 +29,9 @@ The twin's parameters (:func:`twin_setup`), each from the run directory
 - c_max: the DEM's static packing, the median particle fraction of its bed bins before the
   outlet opened (validation/fronts.py ``bed_bins``);
 - J: the release-phase fit on the Lagrangian slabs (``granpipe closure``'s
-  ``release_closure``) unless given; the Eulerian fit if the run has no slabs;
+  ``release_closure``) unless given; on a run with several releases the arch-blocked ones
+  alone (``rests="arch"``: the J the README gives for the intermittent flow); the Eulerian
+  fit if the run has no slabs;
 - top: the tube model's hopper (a static packing at c_max and p₀ above the section), i.e. the
   section is a piece of a longer column. The DEM's top is a free surface at p₀: it sinks by
   ∫q dt / c over the run, which the twin does not follow.
@@ -179,6 +184,18 @@ def static_c_max(fields: Fields) -> float:
     return float(np.median(fields.particle_fraction[before][:, bins]))
 
 
+def arch_windows(opens, closes) -> tuple:
+    """The DEM's arch-held stages as the twin's ``outlet_held_s``: from each closing of the
+    outlet to the next opening (for ever after the last closing), s since the first opening."""
+    opens = np.asarray(opens, dtype=float)
+    closes = np.asarray(closes, dtype=float)
+    if opens.size == 0:
+        return ()
+    t0 = float(opens[0])
+    return tuple((float(c) - t0, float(opens[k + 1]) - t0 if k + 1 < opens.size else math.inf)
+                 for k, c in enumerate(closes))
+
+
 def twin_setup(fields: Fields, config: Mapping, J: float, j_source: str = "given", *,
                outlet_flux_m_s: float | None = None, cells_per_bin: int | None = None,
                **changes) -> TwinSetup:
@@ -216,6 +233,7 @@ def twin_setup(fields: Fields, config: Mapping, J: float, j_source: str = "given
                    "outlet_area_fraction": min(1.0, float(aperture) /
                                                (2.0 * fields.tube_radius_m))}
     c_max = static_c_max(fields)
+    held = arch_windows(*fields.outlet_times_s())
     k = CELLS_PER_BIN if cells_per_bin is None else int(cells_per_bin)
     require_range("cells_per_bin", k, 1, 64)
     n_bins = max(8, int(round(length / fields.bin_width_m)))
@@ -253,7 +271,7 @@ def twin_setup(fields: Fields, config: Mapping, J: float, j_source: str = "given
         air_viscosity_pa_s=float(air.get("viscosity_pa_s", rel.AIR_VISCOSITY_PA_S)),
         outlet_aperture_m=float(aperture), outlet_law="air",
         hopper_pressure_pa=None if top_p is None else float(top_p),
-        outlet_flux_max_m_s=outlet_flux_m_s, **orifice, **forcing)
+        outlet_flux_max_m_s=outlet_flux_m_s, outlet_held_s=held, **orifice, **forcing)
     kwargs.update(changes)
     params = TubeParams(**kwargs)
     regime = fields.extra.get("regime_number")
@@ -536,14 +554,20 @@ def dem_j(run_dir) -> tuple[float, str]:
     """J for the twin from the run itself: the release-phase fit on the slabs, else the
     Eulerian fit (validation/closure.py); ParameterError when neither gives one."""
     from .closure import DEM_RELEASE_SETTINGS, extract_closure, slab_closure
-    from .slabs import SlabsError
+    from .slabs import SlabsError, load_slabs
     run_dir = Path(run_dir)
     reason = "no slabs.npz"
     if (run_dir / "slabs.npz").exists():
         try:
-            r = slab_closure(run_dir, DEM_RELEASE_SETTINGS, keep_samples=False)
+            opens = np.atleast_1d(load_slabs(run_dir).extra.get("outlet_open_times_s", []))
+            arch = opens.size > 1
+            settings = dataclasses.replace(DEM_RELEASE_SETTINGS, rests="arch") if arch \
+                else DEM_RELEASE_SETTINGS
+            r = slab_closure(run_dir, settings, keep_samples=False)
             if math.isfinite(r.j_closure) and r.j_closure > 0:
-                return float(r.j_closure), (f"release phases of the slabs: J = {r.j_closure:.4g} "
+                which = f"the {opens.size - 1} arch-blocked releases" if arch \
+                    else "release phases"
+                return float(r.j_closure), (f"{which} of the slabs: J = {r.j_closure:.4g} "
                                             f"[{r.j_ci[0]:.4g}, {r.j_ci[1]:.4g}]")
             reason = f"slab fit gave J = {r.j_closure:.4g}"
         except (ParameterError, SlabsError, ValueError) as err:

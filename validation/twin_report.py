@@ -159,6 +159,14 @@ def twin_figures(cmp_: TwinComparison) -> dict:
 
 
 # ---------------------------------------------------------------------------- page
+
+def _held_text(windows) -> str:
+    """The twin's arch windows in ms since the opening ("never" without any)."""
+    if not windows:
+        return "never"
+    return ", ".join(f"{a * 1e3:.4g}–{'end' if b == math.inf else f'{b * 1e3:.4g}'} ms"
+                     for a, b in windows)
+
 def _setup_rows(cmp_: TwinComparison) -> list:
     s = cmp_.twin.setup
     p = s.params
@@ -191,6 +199,8 @@ def _setup_rows(cmp_: TwinComparison) -> list:
         ("outlet q_B", f"{p.q_outlet_max_m_s * 1e3:.3g} mm/s",
          "given" if p.outlet_flux_max_m_s is not None else "Beverloo at δ"),
         ("outlet forcing", wave, "config.toml [air]"),
+        ("outlet held by an arch (no grain out, air through)", _held_text(p.outlet_held_s),
+         "the DEM's closings and openings (summary.json)"),
         ("permeability", f"{s.permeability_model} × {p.permeability_scale:g} (K(c_max) = "
          f"{K:.3g} m²)", "config.toml [air]"),
         ("c_max", f"{p.c_max:.4f}", s.c_max_source),

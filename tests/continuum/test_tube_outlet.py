@@ -125,3 +125,41 @@ def test_outlet_parameters_validated():
         with pytest.raises(ParameterError) as err:
             TubeParams(**{name: value})
         assert err.value.name == name
+
+
+@pytest.mark.parametrize("law", ["air", "beverloo"])
+def test_an_arch_holds_the_grains_in_its_window_and_lets_the_air_cross(law):
+    # outlet_held_s: no grain leaves in the window whatever the law; the orifice's Darcy leak
+    # goes on (the flowing column's depression draws air in through it); grains and air
+    # still balance to round-off, and the outlet discharges again after the window
+    prm = TubeParams(tube_length_m=0.2, outlet_law=law, outlet_held_s=((0.03, 0.08),))
+    stepper = TubeStepper(prm)
+    stepper.advance_to(0.03)
+    out_before, air_before = stepper.accum[0], stepper.accum[3]
+    assert out_before > 1e-5                                    # flowing before the arch
+    stepper.advance_to(0.08)
+    assert stepper.accum[0] == out_before                       # held: not one grain out
+    assert stepper.accum[3] != air_before                       # the air still crosses
+    stepper.advance_to(0.12)
+    assert stepper.accum[0] > out_before + 1e-5                 # released again
+    s = stepper.state
+    released = TubeParams(tube_length_m=0.2, outlet_law=law)
+    n0 = TubeStepper(released).state.c.sum() * prm.dz_m
+    grains = s.c.sum() * prm.dz_m - n0 - stepper.accum[1] + stepper.accum[0]
+    assert abs(grains) < 1e-13 * n0
+
+
+def test_an_arch_outside_the_run_changes_nothing():
+    free = run_tube(TubeParams(tube_length_m=0.2), 0.05, 5e-3)
+    late = run_tube(TubeParams(tube_length_m=0.2, outlet_held_s=((0.06, math.inf),)), 0.05, 5e-3)
+    assert np.array_equal(free.particle_fraction, late.particle_fraction)
+    assert np.array_equal(free.pressure_pa, late.pressure_pa)
+
+
+@pytest.mark.parametrize("windows", [((0.02, 0.01),), ((0.0, 0.05), (0.04, 0.06)),
+                                     ((-0.01, 0.02),), ((math.nan, 0.02),), (0.01, 0.02),
+                                     "late"])
+def test_arch_windows_validated(windows):
+    with pytest.raises(ParameterError) as err:
+        TubeParams(outlet_held_s=windows)
+    assert err.value.name == "outlet_held_s"

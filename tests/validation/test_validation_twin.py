@@ -72,6 +72,20 @@ def test_twin_parameters_mirror_the_run():
     assert p4.outlet_pressure_pa(np.array([0.0, 0.3])) == pytest.approx([1e5 + 10.0] * 2)
 
 
+def test_the_dems_arch_stages_hold_the_twins_outlet():
+    # a run of three releases (dem's protocol.releases): each closing of the outlet to the next
+    # opening, and the last closing to the end, hold the twin's outlet, on its clock (s since
+    # the first opening); a run that never closed holds nothing
+    fields = _dem_like_fields()
+    assert twin_setup(fields, CONFIG, J=1.0).params.outlet_held_s == ()
+    summary = {"outlet_open_times_s": [0.01, 0.05, 0.09],
+               "outlet_close_times_s": [0.03, 0.07, 0.11]}
+    p = twin_setup(fields.replace(summary=summary), CONFIG, J=1.0).params
+    assert len(p.outlet_held_s) == 3
+    for (a, b), (a0, b0) in zip(p.outlet_held_s, [(0.02, 0.04), (0.06, 0.08), (0.10, math.inf)]):
+        assert a == pytest.approx(a0) and b == pytest.approx(b0)
+
+
 @pytest.mark.parametrize("bad", [{"J": -1.0}, {"config": {"air": CONFIG["air"]}},
                                  {"config": {"geometry": CONFIG["geometry"]}},
                                  {"config": {**CONFIG, "air": {**CONFIG["air"],
