@@ -151,3 +151,14 @@ def test_released_arch_flows_again_and_the_next_one_stops_it(tmp_path):
     cycles = opening_cycle(slabs, 5, 10)
     assert len(cycles) == 3
     assert np.allclose(slabs.time_s[[c[2] for c in cycles]], opens, atol=2e-4)
+    # the twin holds its outlet over the same arch stages: no grain leaves it there
+    from validation.twin import compare_twin
+    twin = compare_twin(tmp_path / "run", J=20.0, variants=False).twin
+    held = np.array([(a, b) for a, b in twin.setup.params.outlet_held_s])
+    assert held.shape == (3, 2)
+    assert np.allclose(held[:, 0], closes - opens[0]) and np.isinf(held[-1, 1])
+    assert np.allclose(held[:-1, 1], opens[1:] - opens[0])
+    tq, q = twin.fields.probes["time_s"], twin.fields.probes["q_m_s"]
+    for t1, t_next in zip(closes, opens[1:]):
+        inside = (tq > t1 + 1e-3) & (tq < t_next)
+        assert inside.any() and np.all(q[inside] == 0.0)
