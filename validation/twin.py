@@ -559,11 +559,12 @@ def dem_j(run_dir) -> tuple[float, str]:
     reason = "no slabs.npz"
     if (run_dir / "slabs.npz").exists():
         try:
-            opens = np.atleast_1d(load_slabs(run_dir).extra.get("outlet_open_times_s", []))
+            slabs = load_slabs(run_dir)
+            opens = np.atleast_1d(slabs.extra.get("outlet_open_times_s", []))
             arch = opens.size > 1
             settings = dataclasses.replace(DEM_RELEASE_SETTINGS, rests="arch") if arch \
                 else DEM_RELEASE_SETTINGS
-            r = slab_closure(run_dir, settings, keep_samples=False)
+            r = slab_closure(slabs, settings, keep_samples=False)
             if math.isfinite(r.j_closure) and r.j_closure > 0:
                 which = f"the {opens.size - 1} arch-blocked releases" if arch \
                     else "release phases"

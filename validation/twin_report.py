@@ -159,13 +159,13 @@ def twin_figures(cmp_: TwinComparison) -> dict:
 
 
 # ---------------------------------------------------------------------------- page
-
 def _held_text(windows) -> str:
     """The twin's arch windows in ms since the opening ("never" without any)."""
     if not windows:
         return "never"
     return ", ".join(f"{a * 1e3:.4g}–{'end' if b == math.inf else f'{b * 1e3:.4g}'} ms"
                      for a, b in windows)
+
 
 def _setup_rows(cmp_: TwinComparison) -> list:
     s = cmp_.twin.setup
