@@ -143,9 +143,10 @@ events' spread (``runs_anova``: one-way ANOVA F of the per-event J by run), whic
 error model: the χ² asks whether the runs differ by more than their errors say, the F
 whether they differ by more than a run's own events do. Stability (:func:`slab_stability`):
 time stride ×2 (window halved, same smoothing time), slab width ×2 (adjacent slabs
-merged), two disjoint halves of the runs (or alternate cycles of one run). Form (:func:`j_dependence`): J in quantile bins of the
-drive g_eff, the velocity, the deficit and the phase progress, with a χ² of constancy and
-a weighted trend — a J that depends on the drive, the velocity or the phase shows here.
+merged), two disjoint halves of the runs (or alternate cycles of one run). Form
+(:func:`j_dependence`): J in quantile bins of the drive g_eff, the velocity, the deficit and
+the phase progress, with a χ² of constancy and a weighted trend — a J that depends on the
+drive, the velocity or the phase shows here.
 
 Locality
 --------

@@ -202,6 +202,13 @@ def campaign_figure(camp: CampaignClosure, parameter: str, log_x: bool | None = 
 
 
 # ---------------------------------------------------------------------------- pages
+# which releases a page fits when not all of them (ReleaseSettings.rests), said after the form
+RESTS_TEXT = {"all": "",
+              "plug": " Releases fitted: the one from the plugged rest of each run.",
+              "arch": " Releases fitted: those from an arch-blocked rest "
+                      "(protocol.releases > 1)."}
+
+
 def _verdict(res: SlabClosureResult, stab: SlabStability | None) -> str:
     lines = []
     half = 0.5 * (res.j_ci[1] - res.j_ci[0])
@@ -231,7 +238,7 @@ def _verdict(res: SlabClosureResult, stab: SlabStability | None) -> str:
                      f'{_fmt(100 * worst.relative_change, 2)} % of {sym}): the linear form has '
                      f'the wrong shape here; see the monotone fit and the held-out R².</p>')
     else:
-        lines.append('<p class="ok">No significant dependence of J on the drive, the '
+        lines.append(f'<p class="ok">No significant dependence of {sym} on the drive, the '
                      'velocity, the deficit or the phase progress (all χ² p ≥ 0.01).</p>')
     if math.isfinite(res.r2_cv_isotonic) and math.isfinite(res.r2_cv_linear):
         better = res.r2_cv_isotonic > res.r2_cv_linear + 0.02
@@ -473,11 +480,12 @@ def write_campaign_report(points, out: str | os.PathLike,
              f'<p>Form fitted: <b>{html.escape(FORM_EQUATION[settings.form])}</b>'
              + (' (the plug form: the column answers as one body to the change of the air '
                 'force since its rest; validation/closure.py, "The plug form").'
-                if settings.form == "plug" else " (the paper's local closure).") + '</p>',
+                if settings.form == "plug" else " (the paper's local closure).")
+             + RESTS_TEXT[settings.rests] + '</p>',
              '<p class="note">Each point pools the release phases of its runs '
-             '(validation/closure.py); intervals resample whole release events (whole runs, when each holds several). Along each '
-             'parameter the other parameters are held at their base value (the most common '
-             'one).</p>']
+             '(validation/closure.py); intervals resample whole release events (whole runs, '
+             'when each holds several). Along each parameter the other parameters are held at '
+             'their base value (the most common one).</p>']
     for name in parameters:
         parts += [f'<section id="sweep-{html.escape(name)}"><h2>{sym} against '
                   f'{html.escape(name)}</h2>',
