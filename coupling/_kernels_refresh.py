@@ -13,7 +13,8 @@ from __future__ import annotations
 from coupling._kernels_air import (cell_gradients, column_step, end_pressures,
                                    force_coefficients, COLUMN_STEP_ARGUMENTS,
                                    COLUMN_STEP_ARGUMENTS_ANY)
-from coupling._kernels_binning import split_to_particles, split_to_particles_general
+from coupling._kernels_binning import (bin_fields, bin_particles_and_faces, split_to_particles,
+                                       split_to_particles_general)
 
 
 def refresh(dt_s, substeps, bot_p_pa, c, grain_velocity_m_s, w_in_m_s, has_w, bin_area_ratio,
@@ -78,20 +79,74 @@ def refresh(dt_s, substeps, bot_p_pa, c, grain_velocity_m_s, w_in_m_s, has_w, bi
     return smallest
 
 
+def bin_and_refresh(bead_velocity_m_s, cone, bin_volume_m3, tube_area_m2, outlet_q_m_s,
+                    dt_s, substeps, bot_p_pa, c, grain_velocity_m_s, w_in_m_s, has_w,
+                    bin_area_ratio, face_area_ratio, k_fixed_m2, c_floor, grain_diameter_m,
+                    k_scale, h_m, eta_pa_s, n_exp, p_ref_pa, rho_ref_kg_m3, top_kind, top_p_pa,
+                    bot_kind, n_iter, phi, k_bin_m2, w_face_m_s, velocity_m_s, mass_kg_m2, p_pa,
+                    flux_kg_m2_s, gradient_pa_m, x_m, radius_m, slot, lower_volume_m3, two_bins,
+                    z_top_m, out_a, out_b):
+    """A whole refresh of a one-rank run in one call: bin the beads into the bins' fields
+    (:func:`coupling._kernels_binning.bin_particles_and_faces`, then ``bin_fields`` into ``c``,
+    ``grain_velocity_m_s`` and ``w_in_m_s``), then :func:`refresh`. One call instead of three
+    from the interpreter, and no array handed back to it: at 30k beads refreshed every step the
+    interpreter's share was larger than the kernels' (README, issue 17). The same kernels in the
+    same order, so the numbers are those of the separate calls, bit for bit.
+
+    Parameters
+    ----------
+    bead_velocity_m_s : (n_beads, 3) float64
+        The beads' velocities, m/s (z up), as the binning takes them.
+    cone, bin_volume_m3, tube_area_m2
+        As :func:`coupling._kernels_binning.bin_fields` (its ratios are the column's).
+    outlet_q_m_s : (1,) float64
+        Output: the grains' outlet flux that ``bin_fields`` returns, m/s.
+    dt_s … out_b
+        As :func:`refresh`; ``two_bins`` must be 1 (every bead within two bins: the binning
+        that has face sums).
+
+    Returns
+    -------
+    float
+        As :func:`refresh`.
+    """
+    n_bins = c.shape[0]
+    volume, momentum, area, flux = bin_particles_and_faces(x_m, bead_velocity_m_s, radius_m,
+                                                           z_top_m, h_m, n_bins, slot,
+                                                           lower_volume_m3)
+    outlet_q_m_s[0] = bin_fields(volume, momentum, area, flux, 1, cone, bin_volume_m3,
+                                 tube_area_m2, bin_area_ratio, face_area_ratio, c,
+                                 grain_velocity_m_s, w_in_m_s)
+    return refresh(dt_s, substeps, bot_p_pa, c, grain_velocity_m_s, w_in_m_s, has_w,
+                   bin_area_ratio, face_area_ratio, k_fixed_m2, c_floor, grain_diameter_m,
+                   k_scale, h_m, eta_pa_s, n_exp, p_ref_pa, rho_ref_kg_m3, top_kind, top_p_pa,
+                   bot_kind, n_iter, phi, k_bin_m2, w_face_m_s, velocity_m_s, mass_kg_m2, p_pa,
+                   flux_kg_m2_s, gradient_pa_m, x_m, radius_m, slot, lower_volume_m3, two_bins,
+                   z_top_m, out_a, out_b)
+
+
 KERNEL_IMPORTS = {name: "coupling._kernels_air" for name in
                   ("cell_gradients", "column_step", "end_pressures", "force_coefficients")}
 KERNEL_IMPORTS.update({name: "coupling._kernels_binning" for name in
-                       ("split_to_particles", "split_to_particles_general")})
+                       ("bin_fields", "bin_particles_and_faces", "split_to_particles",
+                        "split_to_particles_general")})
 
-JIT_OPTIONS = {"refresh": {}}
+JIT_OPTIONS = {"refresh": {}, "bin_and_refresh": {}}
 
 # (dt_s, substeps, bot_p_pa, column_step's arguments from c, gradient, x, r, slot, lower,
 # two_bins, z_top, out_a, out_b); the second variant takes any strides (LIGGGHTS' implicit fix:
 # out_a is the z column of its (n, 3) field)
-NATIVE_SIGNATURES = {"refresh": (
-    "f8(f8, f8[:, ::1], f8, " + COLUMN_STEP_ARGUMENTS
-    + ", f8[::1], f8[:, ::1], f8[::1], intp[::1], f8[::1], intp, f8, f8[::1], f8[::1])",
-    "f8(f8, f8[:, :], f8, " + COLUMN_STEP_ARGUMENTS_ANY
-    + ", f8[:], f8[:, :], f8[:], intp[:], f8[:], intp, f8, f8[:], f8[:])")}
+_REFRESH = ("f8, f8[:, ::1], f8, " + COLUMN_STEP_ARGUMENTS
+            + ", f8[::1], f8[:, ::1], f8[::1], intp[::1], f8[::1], intp, f8, f8[::1], f8[::1]")
+_REFRESH_ANY = ("f8, f8[:, :], f8, " + COLUMN_STEP_ARGUMENTS_ANY
+                + ", f8[:], f8[:, :], f8[:], intp[:], f8[:], intp, f8, f8[:], f8[:]")
+# bin_and_refresh: the bead velocities (C-contiguous, as the engine's view is), cone, V_bin,
+# tube area, the outlet flux's cell, then refresh's arguments
+NATIVE_SIGNATURES = {
+    "refresh": ("f8(" + _REFRESH + ")", "f8(" + _REFRESH_ANY + ")"),
+    "bin_and_refresh": ("f8(f8[:, ::1], intp, f8, f8, f8[::1], " + _REFRESH + ")",)}
 # substeps (rows 1, 2), the column's arrays, the gradient, the two force fields
-OUTPUT_ARGUMENTS = {"refresh": (1,) + tuple(range(22, 30)) + (36, 37)}
+_REFRESH_OUTPUTS = (1,) + tuple(range(22, 30)) + (36, 37)
+# and in bin_and_refresh: the outlet flux, the bins' c, v̄ and w, the beads' slots and splits
+OUTPUT_ARGUMENTS = {"refresh": _REFRESH_OUTPUTS,
+                    "bin_and_refresh": (4, 8, 9, 10, 37, 38) + tuple(5 + i for i in _REFRESH_OUTPUTS)}

@@ -15,6 +15,8 @@ Every ``coupling_interval_steps`` DEM steps :class:`AirCoupling`:
 After the binning kernel, steps 2 and 3 are one compiled call (:data:`air_refresh`,
 coupling/_kernels_refresh.py) working in place on the column's and the hook's per-bin arrays,
 so a refresh costs the interpreter a handful of calls, not one per bin operation or substep.
+On one rank, with every bead within two bins (the usual case), steps 1–3 are one call
+(:data:`air_bin_and_refresh`): nothing is reduced between the binning and the air.
 
 The air column runs from the top of the section (depth 0, z = z_section_top) down to the top
 of the cone (``column_bottom = "cone_top"``) or through the cone to the aperture plane
@@ -79,7 +81,8 @@ from coupling.params import AirParams
 from coupling.slabs import SlabRecorder
 
 __all__ = ["AirCoupling", "column_geometry", "column_areas", "regime_number_of",
-           "air_force_commands", "bind_air_force", "native_force_available", "air_refresh"]
+           "air_force_commands", "bind_air_force", "native_force_available", "air_refresh",
+           "air_bin_and_refresh"]
 
 FORCE_FIX = "air_force"
 # the compiled linear force's per-atom fields (fix ids = field names)
@@ -92,6 +95,8 @@ FIELD_DRAG_COEFFICIENT = "Ksl"         # (N,) drag coefficient, N·s/m
 # the refresh after the binning, one compiled call (coupling/_kernels_refresh.py): the air
 # substeps, the gradients, the force coefficients and their split to the beads
 air_refresh = _kernel(_kernels_refresh, "refresh", __name__)
+# the binning, the bins' fields and the refresh in one call (one rank: no reduction between)
+air_bin_and_refresh = _kernel(_kernels_refresh, "bin_and_refresh", __name__)
 
 
 def native_force_available() -> bool:
@@ -258,6 +263,7 @@ class AirCoupling:
         self._slot = np.zeros(0, dtype=np.intp)
         self._lower = np.zeros(0)
         self._two_bins = None         # every bead within two bins? (chosen at the first binning)
+        self._outlet_q = np.zeros(1)  # the fused refresh's outlet flux, m/s
         # which fixes carry the force: chosen by commands() (engine stand-ins that never call
         # it get LIGGGHTS' implicit fix's field names)
         self.native_force = False
@@ -269,6 +275,7 @@ class AirCoupling:
             single = state.get(f"outlet_{key}_time_s", math.nan)
             state.setdefault(f"outlet_{key}_times_s",
                              [single] if single == single else [])
+        state.setdefault("_outlet_q", np.zeros(1))     # and the fused refresh's output cell
         self.__dict__.update(state)
 
     # ------------------------------------------------------------------ StepHook
@@ -354,7 +361,6 @@ class AirCoupling:
         dt = float(time_s) - self.last_time_s
         if dt <= 0.0:
             return
-        x, r = self._bin(engine)
         col = self.column
         n_sub = self.params.air_substeps
         substeps = self._substeps
@@ -362,7 +368,11 @@ class AirCoupling:
             for k in range(n_sub):
                 substeps[0, k] = self.outlet_pressure_pa(self.last_time_s + (k + 1) * dt / n_sub)
             col.bot_p_pa = float(substeps[0, n_sub - 1])
-        self._refresh(engine, dt / n_sub, substeps, x, r)
+        if engine.comm is None and self._two_bins:
+            self._bin_and_refresh(engine, dt / n_sub, substeps)
+        else:
+            x, r = self._bin(engine)
+            self._refresh(engine, dt / n_sub, substeps, x, r)
         if self.record:
             for k in range(n_sub):
                 q_top = float(substeps[1, k]) / col.density(float(substeps[2, k]))
@@ -435,6 +445,27 @@ class AirCoupling:
                                        self.face_advection)
         return x, r
 
+    def _bin_and_refresh(self, engine, dt_sub_s, substeps) -> None:
+        """:meth:`_bin` then :meth:`_refresh` in one compiled call (one rank, every bead
+        within two bins), with the same numbers."""
+        x = engine.positions()
+        n = x.shape[0]
+        if self._slot.shape[0] != n:
+            self._slot = np.empty(n, dtype=np.intp)
+            self._lower = np.empty(n)
+        col = self.column
+        out_a, out_b = self._force_fields(engine)
+        smallest = air_bin_and_refresh(engine.velocities(), int(self.through_cone),
+                                       self.bin_volume_m3, self.area_m2, self._outlet_q,
+                                       dt_sub_s, substeps, float(col.bot_p_pa), self.c, self.v,
+                                       self.face_advection, 1, *col.kernel_state(),
+                                       self.gradient_pa_m, x, engine.radii(), self._slot,
+                                       self._lower, 1, self.z_top_m, out_a, out_b)
+        self.outlet_q_m_s = float(self._outlet_q[0])
+        col.check_mass(smallest, dt_sub_s)
+        if self.track_total_force:
+            self._track_total_force(engine, out_a, out_b)
+
     def _apply_forces(self, engine) -> None:
         """Write the force fields from the column's current state (no air step)."""
         self._refresh(engine, 0.0, self._substeps[:, :0], engine.positions(), engine.radii())
@@ -451,12 +482,15 @@ class AirCoupling:
                                int(self._two_bins), self.z_top_m, out_a, out_b)
         col.check_mass(smallest, dt_sub_s)
         if self.track_total_force:
-            # what LIGGGHTS will apply now: Σ_i (a_i − b_i v_z,i) from its own per-atom arrays
-            vz = engine.velocities()[:, 2]
-            total = float(np.sum(out_a) - np.dot(out_b, vz))
-            if engine.comm is not None:
-                total = float(engine.allreduce_sum(total))
-            self.last_total_force_up_n = total
+            self._track_total_force(engine, out_a, out_b)
+
+    def _track_total_force(self, engine, out_a, out_b) -> None:
+        """What LIGGGHTS will apply now, Σ_i (a_i − b_i v_z,i), from its own per-atom arrays."""
+        vz = engine.velocities()[:, 2]
+        total = float(np.sum(out_a) - np.dot(out_b, vz))
+        if engine.comm is not None:
+            total = float(engine.allreduce_sum(total))
+        self.last_total_force_up_n = total
 
     def _sample(self, time_s, engine=None) -> None:
         col = self.column

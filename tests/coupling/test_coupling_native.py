@@ -16,6 +16,7 @@ from coupling import native
 ROOT = Path(__file__).resolve().parents[2]
 BINNING = "coupling._kernels_binning"
 AIR = "coupling._kernels_air"
+REFRESH = "coupling._kernels_refresh"
 
 
 def _beads(n, length_m, seed, r_lo=75e-6, r_hi=100e-6):
@@ -62,7 +63,7 @@ def test_extension_is_built_with_every_kernel():
     module = native.native_module()
     assert module is not None, "the AOT build failed (see the stderr warning)"
     assert native.extension_path().exists()
-    for source in (BINNING, AIR):
+    for source in (BINNING, AIR, REFRESH):
         src = __import__(source, fromlist=["NATIVE_SIGNATURES"])
         for name, sigs in src.NATIVE_SIGNATURES.items():
             for i in range(len(sigs)):
@@ -178,11 +179,12 @@ _WORKER_SEQUENCE = textwrap.dedent("""
     from coupling.binning import (bin_fields, bin_particles_and_faces, bin_particles_general,
                                   max_two_bins)
     from coupling.forces import check_coupling_interval
-    from coupling.hook import air_refresh
+    from coupling.hook import air_bin_and_refresh, air_refresh
     from coupling.params import AirParams
 
-    # AirCoupling's per-refresh sequence (_bin, then one fused air_refresh) on 30k beads, and
-    # the general binning's (beads larger than a bin)
+    # AirCoupling's per-refresh sequences on 30k beads: MPI's (_bin, then one fused
+    # air_refresh), one rank's (air_bin_and_refresh, on copies of the state), and the general
+    # binning's (beads larger than a bin)
     rng = np.random.default_rng(1)
     n, length, nb = 30000, 20e-3, 38
     h, area = length / nb, np.pi * 2.5e-3 ** 2
@@ -204,6 +206,11 @@ _WORKER_SEQUENCE = textwrap.dedent("""
         for two, out_a in ((1, force[:, 2]), (0, force[:, 2].copy())):
             assert air_refresh(1e-6, substeps, col.bot_p_pa, c, vbar, w, 1, *col.kernel_state(),
                                grad, x, r, slot, lower, two, length, out_a, ksl) > 0
+        state = [a.copy() if isinstance(a, np.ndarray) else a for a in col.kernel_state()]
+        assert air_bin_and_refresh(v, 0, area * h, area, np.zeros(1), 1e-6, substeps.copy(),
+                                   col.bot_p_pa, c.copy(), vbar.copy(), w.copy(), 1, *state,
+                                   grad.copy(), x, r, slot.copy(), lower.copy(), 1, length,
+                                   force[:, 2].copy(), ksl.copy()) > 0
         col.step(1e-6, c, vbar, w)
         col.top_volume_flux_m_s(); col.superficial_air_flux_m_s(); col.cell_pressure_gradient()
         vol_g, mom_g = bin_particles_general(x, v, r, length, h, nb)

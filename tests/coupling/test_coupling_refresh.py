@@ -186,8 +186,9 @@ def test_refresh_equals_the_kernels_one_by_one(case, native_force, jit, monkeypa
                  "coupling._kernels_air")):
             for name in names:
                 monkeypatch.setattr(module, name, native.jit_function(source, name.lstrip("_")))
-        monkeypatch.setattr(coupling.hook, "air_refresh",
-                            native.jit_function("coupling._kernels_refresh", "refresh"))
+        for name in ("refresh", "bin_and_refresh"):
+            monkeypatch.setattr(coupling.hook, f"air_{name}",
+                                native.jit_function("coupling._kernels_refresh", name))
     cfg = config_from_mapping({"geometry": {"section_length_m": 3e-3}})
     params = AirParams.from_mapping({"permeability_scale": 0.01, "sample_interval_s": 5e-6,
                                      **CASES[case]})
