@@ -883,6 +883,18 @@ DEM_RELEASE_SETTINGS = ReleaseSettings(window_samples=11, cycles="opening",
                                        phase_end="velocity_peak")
 
 
+def run_release_settings(slabs) -> tuple[ReleaseSettings, str]:
+    """The settings one run's J is quoted with, and which releases they fit: on a run with
+    several releases (``protocol.releases``) its arch-blocked ones (``rests="arch"``, the J
+    the README gives for the intermittent flow: the releases from the plugged rest follow
+    another law), else :data:`DEM_RELEASE_SETTINGS`. ``slabs``: a :class:`Slabs`."""
+    opens = np.atleast_1d(np.asarray(slabs.extra.get("outlet_open_times_s", []), dtype=float))
+    if opens.size > 1:
+        return (dataclasses.replace(DEM_RELEASE_SETTINGS, rests="arch"),
+                f"the {opens.size - 1} arch-blocked releases")
+    return DEM_RELEASE_SETTINGS, "release phases"
+
+
 def _mapping(obj):
     """A frozen result as JSON types (arrays → lists, NaN → None), nested results included."""
     from continuum.files import jsonable

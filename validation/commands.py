@@ -208,14 +208,14 @@ def _demo(args) -> int:
     from .demo import demo_config, run_demo
     from dem.worker import EngineError
     try:
-        demo_config(args.flow_s, args.permeability_scale)       # refused before any work
+        demo_config(args.releases, args.permeability_scale)     # refused before any work
     except ParameterError as err:
-        raise err.renamed({"protocol.flow_s": "--flow-s",
+        raise err.renamed({"protocol.releases": "--releases",
                            "air.permeability_scale": "--permeability-scale"}) from None
     require_output_dir("--out", args.out)
     try:
-        report = run_demo(out_dir=args.out, use_cache=not args.no_cache, flow_s=args.flow_s,
-                          permeability_scale=args.permeability_scale)
+        report = run_demo(out_dir=args.out, use_cache=not args.no_cache,
+                          releases=args.releases, permeability_scale=args.permeability_scale)
     except EngineError as err:
         print(f"granpipe demo: engine failed: {err}", file=sys.stderr)
         return 3
@@ -291,17 +291,19 @@ def register(subparsers) -> None:
 
     p = subparsers.add_parser(
         "demo", help="small coupled section end to end → report (≤ 10 min on 2 cores)",
-        description="Settle (or reuse a cached packing of) a small coupled tube section, open "
-                    "the outlet, run with the air coupled, extract J and the fronts, run the "
+        description="Settle (or reuse a cached packing of) a small coupled tube section, "
+                    "release it several times (20 ms of suction at the outlet, then 20 ms "
+                    "blocked there), with the air coupled; extract J and the fronts, run the "
                     "continuum model with the DEM's J and write the report; prints its path. "
                     "Progress goes to stderr.")
     p.add_argument("--out", metavar="DIR", default="runs/demo",
                    help="run directory (default runs/demo)")
     p.add_argument("--no-cache", action="store_true", help="settle afresh even if a cached "
                    "packing exists")
-    p.add_argument("--flow-s", type=float, default=None,
-                   help="simulated time after opening the outlet, s (default 0.04)")
+    p.add_argument("--releases", type=int, default=None,
+                   help="number of releases, 40 ms each (default 4; the J quoted fits the "
+                        "ones after the first)")
     p.add_argument("--permeability-scale", type=float, default=None,
-                   help="multiplier on the Carman–Kozeny K (default 0.01: the trapped-air "
-                        "regime of SPEC §7; 1 = physical K)")
+                   help="multiplier on the Carman–Kozeny K (default 1 = physical K; 0.01: "
+                        "the trapped-air regime of SPEC §7)")
     p.set_defaults(handler=_demo)

@@ -297,28 +297,45 @@ def _loop_slopes(fields: Fields, rows):
 
 
 # ------------------------------------------------------------------------------ writers
-def _release_section(fields: Fields) -> list[str]:
+def _release_section(fields: Fields) -> tuple[list[str], str | None]:
     """The release-phase J on Lagrangian slabs (validation/closure.py), when the run wrote
-    ``slabs.npz``: its key numbers here, the full page as ``closure.html`` beside the report."""
+    ``slabs.npz``: its key numbers here, the full page as ``closure.html`` beside the report.
+    Also returns the Markdown line of the run's own J (None when there is none)."""
     if not fields.source:
-        return []
+        return [], None
     run_dir = Path(fields.source).parent
     if not (run_dir / "slabs.npz").exists():
-        return []
+        return [], None
     from continuum.validate import ParameterError
-    from .closure import DEM_RELEASE_SETTINGS, slab_closure
+    from .closure import DEM_RELEASE_SETTINGS, run_release_settings, slab_closure
     from .closure_report import write_closure_report
-    from .slabs import SlabsError
+    from .slabs import SlabsError, load_slabs
     out = ["<h2 id='release'>J from release phases (Lagrangian slabs)</h2>"]
-    rows = []
-    for label, settings in (("release from the plugged rest", DEM_RELEASE_SETTINGS),
-                            ("every forced cycle", dataclasses.replace(DEM_RELEASE_SETTINGS,
-                                                                       cycles="forcing"))):
+    try:
+        slabs = load_slabs(run_dir)
+    except (SlabsError, ValueError) as err:
+        return out + [f"<p class='err'>slabs.npz not read: {html.escape(str(err))}</p>"], None
+    # the run's own J first (closure.html's): its arch-blocked releases on a run with several
+    quoted, which = run_release_settings(slabs)
+    cases = [(f"{which} (this run's J)", quoted)]
+    if quoted.rests == "arch":
+        cases.append(("the release from the plugged rest",
+                      dataclasses.replace(DEM_RELEASE_SETTINGS, rests="plug")))
+    else:
+        cases.append(("every forced cycle", dataclasses.replace(DEM_RELEASE_SETTINGS,
+                                                                cycles="forcing")))
+    rows, key_line = [], None
+    for label, settings in cases:
         try:
-            r = slab_closure(run_dir, settings, keep_samples=False)
+            r = slab_closure(slabs, settings, keep_samples=False)
         except (ParameterError, SlabsError, ValueError) as err:
             rows.append((label, "—", "—", "—", "—", html.escape(str(err))))
             continue
+        if settings is quoted:
+            key_line = (f"- J = {r.j_closure:.4g}, 95 % interval [{r.j_ci[0]:.4g}, "
+                        f"{r.j_ci[1]:.4g}], from {which} of the Lagrangian slabs (closure.html), "
+                        f"R² {r.r2:.3f} (free monotone {r.r2_isotonic:.3f}), "
+                        f"{r.n_events} event(s), {r.n_phases} slab phases")
         worst = min(r.dependence, key=lambda d: d.constancy.p_value
                     if math.isfinite(d.constancy.p_value) else 1.0)
         rows.append((label, f"{r.j_closure:.4g}", _fmt(list(r.j_ci)),
@@ -327,15 +344,15 @@ def _release_section(fields: Fields) -> list[str]:
     out.append(_table(rows, ("phases", "J", "95 % interval", "R² linear / monotone",
                              "events / phases", "strongest dependence of J")))
     try:
-        page = write_closure_report(run_dir, run_dir / "closure.html", DEM_RELEASE_SETTINGS,
-                                    title=f"J from release phases — {run_dir}")
+        page = write_closure_report(slabs, run_dir / "closure.html", quoted,
+                                    title=f"J from {which} — {run_dir}")
         out.append(f"<p class='note'>Full analysis (fits, per-slab J, dependence, stability): "
                    f"{html.escape(page.name)} beside this report. J is identified only when "
                    "its interval excludes zero with a half-width ≤ 25 % and it depends on "
                    "nothing the closure leaves out.</p>")
     except (ParameterError, SlabsError, ValueError) as err:
         out.append(f"<p class='err'>closure.html not written: {html.escape(str(err))}</p>")
-    return out
+    return out, key_line
 
 
 def _twin_section(fields: Fields, run: bool = True) -> list[str]:
@@ -434,8 +451,12 @@ def write_report(source, out: str | os.PathLike | None = None, *, analysis: RunA
                 if key in figs else "")
 
     cl, cmp_ = a.closure, a.comparison
+    release_parts, release_line = _release_section(fields)
     parts = [f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>{html.escape(title)}"
              f"</title><style>{_CSS}</style></head><body>", f"<h1>{html.escape(title)}</h1>"]
+    if release_line:     # the run's J, first: the section below has its fit and closure.html
+        parts.append(f"<p class='note'><b>{html.escape(release_line[2:])}</b> "
+                     "(<a href='#release'>below</a>)</p>")
     parts.append("<h2 id='parameters'>Run parameters</h2>")
     parts.append(_table(_parameters_rows(fields), ("parameter", "value")))
     if fields.summary:
@@ -517,7 +538,7 @@ def write_report(source, out: str | os.PathLike | None = None, *, analysis: RunA
                         ("cycle", "start (ms)", "period (ms)", "T_f top (ms)",
                          "T_f bottom (ms)", "decompaction (m/s) [95 %]",
                          "blockage (m/s) [95 %]")))
-    parts.extend(_release_section(fields))
+    parts.extend(release_parts)
     parts.append("<h2 id='continuum'>Continuum model with the DEM's J beside the DEM</h2>")
     crow = [("J measured / J run in the model, c_max", f"{cmp_.j_closure:.4g} / "
              f"{_fmt(cmp_.j_model)}, {cmp_.c_max:.4f}"),
@@ -554,8 +575,10 @@ def write_report(source, out: str | os.PathLike | None = None, *, analysis: RunA
     atomic_write_text(html_path, "\n".join(parts))
 
     md = [f"# {title}", "", "## Key results", ""]
+    if release_line:
+        md.append(release_line)
     if cl is not None:
-        md.append(f"- J = {cl.j_closure:.4g}, {int(cl.settings.confidence*100)} % interval "
+        md.append(f"- Eulerian regression on the bins: J = {cl.j_closure:.4g}, {int(cl.settings.confidence*100)} % interval "
                   f"[{cl.j_ci[0]:.4g}, {cl.j_ci[1]:.4g}], R² = {cl.r2:.3f} "
                   f"(free monotone {cl.r2_isotonic:.3f}), c_max = {cl.c_max:.4f}. "
                   + closure_verdict(cl))

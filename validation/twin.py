@@ -553,21 +553,16 @@ def _twin_run(name, label, setup, dem, dp_static=None) -> TwinRun:
 def dem_j(run_dir) -> tuple[float, str]:
     """J for the twin from the run itself: the release-phase fit on the slabs, else the
     Eulerian fit (validation/closure.py); ParameterError when neither gives one."""
-    from .closure import DEM_RELEASE_SETTINGS, extract_closure, slab_closure
+    from .closure import extract_closure, run_release_settings, slab_closure
     from .slabs import SlabsError, load_slabs
     run_dir = Path(run_dir)
     reason = "no slabs.npz"
     if (run_dir / "slabs.npz").exists():
         try:
             slabs = load_slabs(run_dir)
-            opens = np.atleast_1d(slabs.extra.get("outlet_open_times_s", []))
-            arch = opens.size > 1
-            settings = dataclasses.replace(DEM_RELEASE_SETTINGS, rests="arch") if arch \
-                else DEM_RELEASE_SETTINGS
+            settings, which = run_release_settings(slabs)
             r = slab_closure(slabs, settings, keep_samples=False)
             if math.isfinite(r.j_closure) and r.j_closure > 0:
-                which = f"the {opens.size - 1} arch-blocked releases" if arch \
-                    else "release phases"
                 return float(r.j_closure), (f"{which} of the slabs: J = {r.j_closure:.4g} "
                                             f"[{r.j_ci[0]:.4g}, {r.j_ci[1]:.4g}]")
             reason = f"slab fit gave J = {r.j_closure:.4g}"

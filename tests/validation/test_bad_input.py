@@ -123,7 +123,7 @@ CASES = [
     ("run-checkpoint-negative", ["dem", "run", "tiny.toml", "--out", "r4", "--checkpoint-every-s", "-1"],
      ["'--checkpoint-every-s' = -1.0"], ["r4"]),
     # demo and verify: arguments and outputs before the first settle
-    ("demo-flow-negative", ["demo", "--flow-s", "-1", "--out", "dm"], ["'--flow-s' = -1.0"], ["dm"]),
+    ("demo-releases-0", ["demo", "--releases", "0", "--out", "dm"], ["'--releases' = 0"], ["dm"]),
     ("demo-permeability-0", ["demo", "--permeability-scale", "0", "--out", "dm"],
      ["'--permeability-scale' = 0.0"], ["dm"]),
     ("demo-out-file", ["demo", "--out", "afile"], ["'--out'", "existing file"], []),
