@@ -152,6 +152,11 @@ def bench_batch(work: Path, flow_s: float) -> None:
     print(f"[batch]   idle tail (one worker done)         {tail:6.1f} s")
     print(f"[batch]   after the last run (results table, cluster close) {t_end_epoch - max(ends):5.1f} s")
     print(f"[batch]   ideal (sequential / 2)              {t_seq / 2:6.1f} s -> ratio 0.500")
+    # the two runs sharing the machine slow each other (caches, memory): with no start-up,
+    # no idle tail and nothing after the last run, the batch would still take the tasks'
+    # busy time over 2 workers
+    print(f"[batch]   floor at this contention (busy / 2) {busy / 2:6.1f} s -> ratio "
+          f"{busy / 2 / t_seq:.3f}")
 
 
 def _mpi_once(cfg, work: Path, np_: int, cache: Path, balance: bool) -> dict:

@@ -151,6 +151,10 @@ def test_released_arch_flows_again_and_the_next_one_stops_it(tmp_path):
     cycles = opening_cycle(slabs, 5, 10)
     assert len(cycles) == 3
     assert np.allclose(slabs.time_s[[c[2] for c in cycles]], opens, atol=2e-4)
+    # the run's own J (report, twin, demo) fits the two releases from an arch-blocked rest
+    from validation.closure import run_release_settings
+    settings, which = run_release_settings(slabs)
+    assert settings.rests == "arch" and which == "the 2 arch-blocked releases"
     # the twin holds its outlet over the same arch stages: no grain leaves it there
     from validation.twin import compare_twin
     twin = compare_twin(tmp_path / "run", J=20.0, variants=False).twin
