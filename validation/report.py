@@ -578,8 +578,9 @@ def write_report(source, out: str | os.PathLike | None = None, *, analysis: RunA
     if release_line:
         md.append(release_line)
     if cl is not None:
-        md.append(f"- Eulerian regression on the bins: J = {cl.j_closure:.4g}, {int(cl.settings.confidence*100)} % interval "
-                  f"[{cl.j_ci[0]:.4g}, {cl.j_ci[1]:.4g}], R² = {cl.r2:.3f} "
+        md.append(f"- Eulerian regression on the bins: J = {cl.j_closure:.4g}, "
+                  f"{int(cl.settings.confidence*100)} % interval [{cl.j_ci[0]:.4g}, "
+                  f"{cl.j_ci[1]:.4g}], R² = {cl.r2:.3f} "
                   f"(free monotone {cl.r2_isotonic:.3f}), c_max = {cl.c_max:.4f}. "
                   + closure_verdict(cl))
     else:
