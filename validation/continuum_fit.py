@@ -46,6 +46,7 @@ class ContinuumComparison:
     j_closure: float
     j_model: float
     c_max: float
+    j_source: str                             # which fit j_closure is
     c_mean: float
     permeability_m2: float
     permeability_source: str
@@ -135,8 +136,14 @@ def dem_amplification(fields: Fields, fronts: FrontAnalysis | None):
 
 def compare_with_continuum(fields: Fields, closure: ClosureResult | None,
                            fronts: FrontAnalysis | None, run_model: bool = True,
-                           duration_s: float | None = None) -> ContinuumComparison:
+                           duration_s: float | None = None,
+                           release_j: tuple[float, tuple, str] | None = None
+                           ) -> ContinuumComparison:
     """Run the bubble model with the DEM's J, c_max, K and set its outputs beside the DEM's.
+
+    J is the Eulerian fit's (``closure``) unless ``release_j`` = (J, its interval, what it
+    fits) gives the run's release-phase J (the one a report quotes; c_max stays the
+    closure's static packing).
 
     A J or c_max outside the bubble model's range, or a model failure, is reported in
     ``error`` (the comparison still carries the DEM side) rather than raised, so a report
@@ -147,6 +154,10 @@ def compare_with_continuum(fields: Fields, closure: ClosureResult | None,
     K, source = dem_permeability(fields, c_mean)
     c_max = closure.c_max if closure is not None else float(np.max(fields.particle_fraction))
     J = closure.j_closure if closure is not None else math.nan
+    j_ci = closure.j_ci if closure is not None else (math.nan, math.nan)
+    j_source = "Eulerian regression on the bins"
+    if release_j is not None and math.isfinite(release_j[0]):
+        J, j_ci, j_source = float(release_j[0]), tuple(release_j[1]), str(release_j[2])
     L = float(min(fields.outlet_z_m, fields.section_length_m))
     reg_section = float(regime_number(L, c_mean, K, fields.p0_pa))
     reg_tube = float(regime_number(TUBE_LENGTH_M, c_mean, K, fields.p0_pa))
@@ -160,7 +171,7 @@ def compare_with_continuum(fields: Fields, closure: ClosureResult | None,
             from continuum.bubble import run_bubble
             from continuum.params import BubbleParams
             j_model = float(J)
-            if closure is not None and j_model < 0.0 <= closure.j_ci[1]:
+            if j_model < 0.0 <= j_ci[1]:
                 # The model admits J ≥ 0 only. An estimate below 0 whose interval reaches 0 is
                 # run at J = 0, the admissible value nearest to it within its interval.
                 j_model = 0.0
@@ -184,7 +195,8 @@ def compare_with_continuum(fields: Fields, closure: ClosureResult | None,
     df = fronts.primary("decompaction") if fronts is not None else None
     mb = fronts.mass_balance[0].median_m_s if fronts is not None and fronts.mass_balance else None
     return ContinuumComparison(
-        j_closure=float(J), j_model=float(j_model), c_max=float(c_max), c_mean=c_mean,
+        j_closure=float(J), j_model=float(j_model), c_max=float(c_max), j_source=j_source,
+        c_mean=c_mean,
         permeability_m2=K,
         permeability_source=source, section_length_m=L, regime_number_section=reg_section,
         regime_number_tube=reg_tube, sound_speed_m_s=vs, diffusivity_m2_s=D, bubble=bubble,

@@ -40,7 +40,7 @@ DEMO_CONFIG = {
     # dem default (2 mm/s bulk, 20 mm/s top layer) the top layer still rattles when the outlet
     # opens, and its creep swamps the decompaction front.
     "protocol": {"fill_fraction": 0.3, "settle_velocity_m_s": 4e-4, "static_s": 2e-3,
-                 "flow_s": 0.02, "blocked_s": 0.02, "releases": 4},
+                 "flow_s": 0.02, "blocked_s": 0.02, "releases": 6},
     "output": {"snapshot_interval_s": 0.0},
     # −40 Pa while the outlet is open, p₀ while the arch holds: every release starts with
     # suction (period = flow_s + blocked_s)

@@ -45,6 +45,18 @@ SECTIONS = ("parameters", "spacetime", "pressure", "loop", "closure", "fronts", 
 
 
 @dataclasses.dataclass(frozen=True)
+class ReleaseQuote:
+    """The run's own J: the release-phase fit on its Lagrangian slabs that the report quotes
+    (validation.closure.run_release_settings), or why there is none (``result`` None)."""
+
+    slabs: object | None                      # validation.slabs.Slabs
+    settings: object | None                   # validation.closure.ReleaseSettings
+    which: str                                # the releases it fits
+    result: object | None                     # validation.closure.SlabClosureResult
+    error: str
+
+
+@dataclasses.dataclass(frozen=True)
 class RunAnalysis:
     """Everything the report shows, computed once."""
 
@@ -54,6 +66,7 @@ class RunAnalysis:
     closure_error: str
     stability: list
     comparison: ContinuumComparison
+    release: ReleaseQuote | None = None       # None: the run wrote no slabs.npz
 
     def summary_dict(self) -> dict:
         out = {"source": self.fields.source, "fronts": self.fronts.as_dict(),
@@ -80,10 +93,39 @@ def analyse_run(fields: Fields, *, run_continuum: bool = True, stability: bool =
     if stability and closure is not None:
         _progress("J stability under subsampling and rebinning", quiet)
         rows = j_stability(fields, settings=closure_settings, front_rule=front_rule)
+    release = _release_quote(fields)
+    quoted = None
+    if release is not None and release.result is not None:
+        r = release.result
+        quoted = (r.j_closure, r.j_ci, f"{release.which} of the Lagrangian slabs")
     _progress("continuum bubble model with the DEM's J, c_max, K", quiet)
-    comparison = compare_with_continuum(fields, closure, fronts, run_model=run_continuum)
+    comparison = compare_with_continuum(fields, closure, fronts, run_model=run_continuum,
+                                        release_j=quoted)
     return RunAnalysis(fields=fields, fronts=fronts, closure=closure, closure_error=err,
-                       stability=rows, comparison=comparison)
+                       stability=rows, comparison=comparison, release=release)
+
+
+def _release_quote(fields: Fields) -> ReleaseQuote | None:
+    """The run's release-phase J when it wrote ``slabs.npz`` beside its fields (else None);
+    a fit that fails is a quote with its error, never raised."""
+    if not fields.source:
+        return None
+    run_dir = Path(fields.source).parent
+    if not (run_dir / "slabs.npz").exists():
+        return None
+    from continuum.validate import ParameterError
+    from .closure import run_release_settings, slab_closure
+    from .slabs import SlabsError, load_slabs
+    try:
+        slabs = load_slabs(run_dir)
+    except (SlabsError, ValueError) as err:
+        return ReleaseQuote(None, None, "", None, f"slabs.npz not read: {err}")
+    settings, which = run_release_settings(slabs)
+    try:
+        result = slab_closure(slabs, settings, keep_samples=False)
+    except (ParameterError, SlabsError, ValueError) as err:
+        return ReleaseQuote(slabs, settings, which, None, str(err))
+    return ReleaseQuote(slabs, settings, which, result, "")
 
 
 # ------------------------------------------------------------------------------ helpers
@@ -297,39 +339,38 @@ def _loop_slopes(fields: Fields, rows):
 
 
 # ------------------------------------------------------------------------------ writers
-def _release_section(fields: Fields) -> tuple[list[str], str | None]:
+def _release_section(release: ReleaseQuote | None, run_dir) -> tuple[list[str], str | None]:
     """The release-phase J on Lagrangian slabs (validation/closure.py), when the run wrote
-    ``slabs.npz``: its key numbers here, the full page as ``closure.html`` beside the report.
-    Also returns the Markdown line of the run's own J (None when there is none)."""
-    if not fields.source:
-        return [], None
-    run_dir = Path(fields.source).parent
-    if not (run_dir / "slabs.npz").exists():
+    ``slabs.npz``: the run's own J (``release``) and the other rest beside it here, the full
+    page as ``closure.html`` beside the report. Also returns the Markdown line of the run's
+    own J (None when there is none)."""
+    if release is None:
         return [], None
     from continuum.validate import ParameterError
-    from .closure import DEM_RELEASE_SETTINGS, run_release_settings, slab_closure
+    from .closure import DEM_RELEASE_SETTINGS, slab_closure
     from .closure_report import write_closure_report
-    from .slabs import SlabsError, load_slabs
+    from .slabs import SlabsError
     out = ["<h2 id='release'>J from release phases (Lagrangian slabs)</h2>"]
-    try:
-        slabs = load_slabs(run_dir)
-    except (SlabsError, ValueError) as err:
-        return out + [f"<p class='err'>slabs.npz not read: {html.escape(str(err))}</p>"], None
-    # the run's own J first (closure.html's): its arch-blocked releases on a run with several
-    quoted, which = run_release_settings(slabs)
-    cases = [(f"{which} (this run's J)", quoted)]
+    if release.slabs is None:
+        return out + [f"<p class='err'>{html.escape(release.error)}</p>"], None
+    quoted, which = release.settings, release.which
     if quoted.rests == "arch":
-        cases.append(("the release from the plugged rest",
-                      dataclasses.replace(DEM_RELEASE_SETTINGS, rests="plug")))
+        other = ("the release from the plugged rest",
+                 dataclasses.replace(DEM_RELEASE_SETTINGS, rests="plug"))
     else:
-        cases.append(("every forced cycle", dataclasses.replace(DEM_RELEASE_SETTINGS,
-                                                                cycles="forcing")))
+        other = ("every forced cycle", dataclasses.replace(DEM_RELEASE_SETTINGS,
+                                                           cycles="forcing"))
     rows, key_line = [], None
-    for label, settings in cases:
-        try:
-            r = slab_closure(slabs, settings, keep_samples=False)
-        except (ParameterError, SlabsError, ValueError) as err:
-            rows.append((label, "—", "—", "—", "—", html.escape(str(err))))
+    for label, settings in ((f"{which} (this run's J)", quoted), other):
+        if settings is quoted:
+            r, error = release.result, release.error
+        else:
+            try:
+                r, error = slab_closure(release.slabs, settings, keep_samples=False), ""
+            except (ParameterError, SlabsError, ValueError) as err:
+                r, error = None, str(err)
+        if r is None:
+            rows.append((label, "—", "—", "—", "—", html.escape(error)))
             continue
         if settings is quoted:
             key_line = (f"- J = {r.j_closure:.4g}, 95 % interval [{r.j_ci[0]:.4g}, "
@@ -344,7 +385,7 @@ def _release_section(fields: Fields) -> tuple[list[str], str | None]:
     out.append(_table(rows, ("phases", "J", "95 % interval", "R² linear / monotone",
                              "events / phases", "strongest dependence of J")))
     try:
-        page = write_closure_report(slabs, run_dir / "closure.html", quoted,
+        page = write_closure_report(release.slabs, Path(run_dir) / "closure.html", quoted,
                                     title=f"J from {which} — {run_dir}")
         out.append(f"<p class='note'>Full analysis (fits, per-slab J, dependence, stability): "
                    f"{html.escape(page.name)} beside this report. J is identified only when "
@@ -451,7 +492,8 @@ def write_report(source, out: str | os.PathLike | None = None, *, analysis: RunA
                 if key in figs else "")
 
     cl, cmp_ = a.closure, a.comparison
-    release_parts, release_line = _release_section(fields)
+    release_parts, release_line = _release_section(
+        a.release, Path(fields.source).parent if fields.source else None)
     parts = [f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>{html.escape(title)}"
              f"</title><style>{_CSS}</style></head><body>", f"<h1>{html.escape(title)}</h1>"]
     if release_line:     # the run's J, first: the section below has its fit and closure.html
@@ -473,7 +515,12 @@ def write_report(source, out: str | os.PathLike | None = None, *, analysis: RunA
     parts.append("<p class='note'>c over a 2 mm slice at each probe; red: consistent isentropic "
                  "slope γp₀/(c̄(1−c̄)); green dashed: the paper's γp₀/(1−c̄) (SPEC §4.6).</p>")
     parts.append(img("loop", "dp-dc loop"))
-    parts.append("<h2 id='closure'>J closure regression</h2>")
+    parts.append("<h2 id='closure'>J closure regression on the bins (Eulerian)</h2>")
+    if release_line:
+        parts.append("<p class='note'>Every flowing sample of every bin, whatever its phase: "
+                     "the phase-blind regression. The run's J is the release-phase fit "
+                     "(<a href='#release'>below</a>), on the phases the closure describes "
+                     "(validation/closure.py says why each cut).</p>")
     if cl is not None:
         rows = [("J", f"{cl.j_closure:.4g}"),
                 (f"{int(cl.settings.confidence*100)} % interval (tile bootstrap + c_max error "
@@ -541,7 +588,7 @@ def write_report(source, out: str | os.PathLike | None = None, *, analysis: RunA
     parts.extend(release_parts)
     parts.append("<h2 id='continuum'>Continuum model with the DEM's J beside the DEM</h2>")
     crow = [("J measured / J run in the model, c_max", f"{cmp_.j_closure:.4g} / "
-             f"{_fmt(cmp_.j_model)}, {cmp_.c_max:.4f}"),
+             f"{_fmt(cmp_.j_model)}, {cmp_.c_max:.4f} (J: {cmp_.j_source})"),
             ("K used", f"{cmp_.permeability_m2:.3g} m² ({cmp_.permeability_source})"),
             ("v_sound, D", f"{cmp_.sound_speed_m_s:.3g} m/s, {cmp_.diffusivity_m2_s:.3g} m²/s"),
             ("regime number L·v_sound/D (section / 1.25 m tube)",
@@ -593,7 +640,8 @@ def write_report(source, out: str | os.PathLike | None = None, *, analysis: RunA
                   f"[{m.ci_m_s[0]:.4g}, {m.ci_m_s[1]:.4g}]")
     md.append(f"- regime number L·v_sound/D: section {cmp_.regime_number_section:.3g}, "
               f"1.25 m tube {cmp_.regime_number_tube:.3g} (K = {cmp_.permeability_m2:.3g} m²)")
-    md.append(f"- continuum with the DEM's J: |v_bf| = {_fmt(cmp_.predicted_blockage_speed_m_s)} "
+    md.append(f"- continuum with the DEM's J ({_fmt(cmp_.j_model)}, {cmp_.j_source}): "
+              f"|v_bf| = {_fmt(cmp_.predicted_blockage_speed_m_s)} "
               f"m/s, ΔA_p/Δz = {_fmt(cmp_.predicted_amplification_pa_per_m)} Pa/m; DEM "
               f"ΔA_p/Δz = {_fmt(cmp_.dem_amplification_pa_per_m)} Pa/m"
               + (f" ({cmp_.error})" if cmp_.error else ""))

@@ -35,6 +35,13 @@ def test_comparison_runs_the_model_with_the_measured_parameters():
     assert cmp_.dem_blockage_speed_m_s == pytest.approx(25.0, rel=0.05)
     # the constructed dip deepens as the wave rises: DEM-side amplification is positive
     assert cmp_.dem_amplification_pa_per_m > 0
+    assert "Eulerian" in cmp_.j_source
+    # a run's release-phase J, when given, is the J the model runs with (c_max stays)
+    quoted = compare_with_continuum(f, closure, fronts, duration_s=8e-3,
+                                    release_j=(2.0 * closure.j_closure, (1.0, 900.0), "slabs"))
+    assert quoted.bubble.params.J == pytest.approx(2.0 * closure.j_closure)
+    assert quoted.j_closure == quoted.j_model == pytest.approx(2.0 * closure.j_closure)
+    assert quoted.j_source == "slabs" and quoted.bubble.params.c_max == closure.c_max
 
 
 def test_unusable_j_is_reported_not_raised():
