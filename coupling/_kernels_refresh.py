@@ -149,4 +149,5 @@ NATIVE_SIGNATURES = {
 _REFRESH_OUTPUTS = (1,) + tuple(range(22, 30)) + (36, 37)
 # and in bin_and_refresh: the outlet flux, the bins' c, v̄ and w, the beads' slots and splits
 OUTPUT_ARGUMENTS = {"refresh": _REFRESH_OUTPUTS,
-                    "bin_and_refresh": (4, 8, 9, 10, 37, 38) + tuple(5 + i for i in _REFRESH_OUTPUTS)}
+                    "bin_and_refresh": ((4, 8, 9, 10, 37, 38)
+                                        + tuple(5 + i for i in _REFRESH_OUTPUTS))}

@@ -301,7 +301,7 @@ def register(subparsers) -> None:
     p.add_argument("--no-cache", action="store_true", help="settle afresh even if a cached "
                    "packing exists")
     p.add_argument("--releases", type=int, default=None,
-                   help="number of releases, 40 ms each (default 4; the J quoted fits the "
+                   help="number of releases, 40 ms each (default 6; the J quoted fits the "
                         "ones after the first)")
     p.add_argument("--permeability-scale", type=float, default=None,
                    help="multiplier on the Carman–Kozeny K (default 1 = physical K; 0.01: "

@@ -13,9 +13,9 @@ cycle (validation/cycles.py), δp–δc loops, the J closure from bins and from 
 the DEM's J and the section's continuum twin.
 
 The J it quotes is the campaign's (README, "Several releases per bed"): the release-phase fit
-of the releases from the arch-blocked rests, three of them here. The first release starts
-from the plugged, poured bed, which hangs on the tube wall and follows another law; it is
-fitted beside them in the report.
+of the releases from the arch-blocked rests, five of them here (six releases; the campaign
+has four per bed). The first release starts from the plugged, poured bed, which hangs on the
+tube wall and follows another law; it is fitted beside them in the report.
 
 Built-in default (≤ 10 minutes on 2 cores, cold cache): the base point of
 examples/campaign_releases.toml — an 8 mm section (≈ 13k beads) with a 30° cone of aperture
