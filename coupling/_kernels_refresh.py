@@ -140,11 +140,13 @@ _REFRESH = ("f8, f8[:, ::1], f8, " + COLUMN_STEP_ARGUMENTS
             + ", f8[::1], f8[:, ::1], f8[::1], intp[::1], f8[::1], intp, f8, f8[::1], f8[::1]")
 _REFRESH_ANY = ("f8, f8[:, :], f8, " + COLUMN_STEP_ARGUMENTS_ANY
                 + ", f8[:], f8[:, :], f8[:], intp[:], f8[:], intp, f8, f8[:], f8[:]")
-# bin_and_refresh: the bead velocities (C-contiguous, as the engine's view is), cone, V_bin,
-# tube area, the outlet flux's cell, then refresh's arguments
+# bin_and_refresh: the bead velocities, cone, V_bin, tube area, the outlet flux's cell, then
+# refresh's arguments; the second variant, like refresh's, takes LIGGGHTS' implicit fix's
+# strided field
 NATIVE_SIGNATURES = {
     "refresh": ("f8(" + _REFRESH + ")", "f8(" + _REFRESH_ANY + ")"),
-    "bin_and_refresh": ("f8(f8[:, ::1], intp, f8, f8, f8[::1], " + _REFRESH + ")",)}
+    "bin_and_refresh": ("f8(f8[:, ::1], intp, f8, f8, f8[::1], " + _REFRESH + ")",
+                        "f8(f8[:, :], intp, f8, f8, f8[:], " + _REFRESH_ANY + ")")}
 # substeps (rows 1, 2), the column's arrays, the gradient, the two force fields
 _REFRESH_OUTPUTS = (1,) + tuple(range(22, 30)) + (36, 37)
 # and in bin_and_refresh: the outlet flux, the bins' c, v̄ and w, the beads' slots and splits

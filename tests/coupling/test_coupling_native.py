@@ -206,11 +206,12 @@ _WORKER_SEQUENCE = textwrap.dedent("""
         for two, out_a in ((1, force[:, 2]), (0, force[:, 2].copy())):
             assert air_refresh(1e-6, substeps, col.bot_p_pa, c, vbar, w, 1, *col.kernel_state(),
                                grad, x, r, slot, lower, two, length, out_a, ksl) > 0
-        state = [a.copy() if isinstance(a, np.ndarray) else a for a in col.kernel_state()]
-        assert air_bin_and_refresh(v, 0, area * h, area, np.zeros(1), 1e-6, substeps.copy(),
-                                   col.bot_p_pa, c.copy(), vbar.copy(), w.copy(), 1, *state,
-                                   grad.copy(), x, r, slot.copy(), lower.copy(), 1, length,
-                                   force[:, 2].copy(), ksl.copy()) > 0
+        for out_a in (force[:, 2].copy(), force.copy()[:, 2]):     # compiled / implicit fix
+            state = [a.copy() if isinstance(a, np.ndarray) else a for a in col.kernel_state()]
+            assert air_bin_and_refresh(v, 0, area * h, area, np.zeros(1), 1e-6,
+                                       substeps.copy(), col.bot_p_pa, c.copy(), vbar.copy(),
+                                       w.copy(), 1, *state, grad.copy(), x, r, slot.copy(),
+                                       lower.copy(), 1, length, out_a, ksl.copy()) > 0
         col.step(1e-6, c, vbar, w)
         col.top_volume_flux_m_s(); col.superficial_air_flux_m_s(); col.cell_pressure_gradient()
         vol_g, mom_g = bin_particles_general(x, v, r, length, h, nb)
