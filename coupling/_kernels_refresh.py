@@ -89,9 +89,9 @@ def bin_and_refresh(bead_velocity_m_s, cone, bin_volume_m3, tube_area_m2, outlet
     """A whole refresh of a one-rank run in one call: bin the beads into the bins' fields
     (:func:`coupling._kernels_binning.bin_particles_and_faces`, then ``bin_fields`` into ``c``,
     ``grain_velocity_m_s`` and ``w_in_m_s``), then :func:`refresh`. One call instead of three
-    from the interpreter, and no array handed back to it: at 30k beads refreshed every step the
-    interpreter's share was larger than the kernels' (README, issue 17). The same kernels in the
-    same order, so the numbers are those of the separate calls, bit for bit.
+    from the interpreter, and no array handed back to it (the AOT extension boxes a returned
+    array through a pickled dtype). The same kernels in the same order, so the numbers are
+    those of the separate calls, bit for bit.
 
     Parameters
     ----------
