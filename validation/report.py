@@ -396,9 +396,11 @@ def _release_section(release: ReleaseQuote | None, run_dir) -> tuple[list[str], 
     return out, key_line
 
 
-def _twin_section(fields: Fields, run: bool = True) -> list[str]:
+def _twin_section(fields: Fields, run: bool = True,
+                  release: ReleaseQuote | None = None) -> list[str]:
     """The section's continuum twin (validation/twin.py) cycle by cycle: the medians and
-    verdicts here, the full page as ``twin.html`` beside the report."""
+    verdicts here, the full page as ``twin.html`` beside the report. ``release``: the run's
+    release-phase J, already fitted, which the twin then takes instead of fitting it again."""
     out = ["<h2 id='twin'>The continuum twin, cycle by cycle</h2>"]
     run_dir = Path(fields.source).parent if fields.source else None
     if run_dir is None or not (run_dir / "config.toml").is_file():
@@ -411,10 +413,14 @@ def _twin_section(fields: Fields, run: bool = True) -> list[str]:
         return out
     from continuum.validate import ParameterError
     from .slabs import SlabsError
-    from .twin import compare_twin
+    from .twin import compare_twin, release_j_source, usable_release_j
     from .twin_report import TWIN_FILENAME, write_twin_report
+    given = {}
+    if release is not None and release.result is not None and usable_release_j(release.result):
+        given = {"J": float(release.result.j_closure),
+                 "j_source": release_j_source(release.which, release.result)}
     try:
-        cmp_ = compare_twin(run_dir)
+        cmp_ = compare_twin(run_dir, **given)
         page = write_twin_report(cmp_, run_dir / TWIN_FILENAME)
     except (ParameterError, SlabsError, ValueError) as err:
         out.append(f"<p class='err'>twin not built: {html.escape(str(err))}</p>")
@@ -612,7 +618,7 @@ def write_report(source, out: str | os.PathLike | None = None, *, analysis: RunA
                  "(SPEC §7).</p>")
     parts.append(img("continuum", "continuum vs DEM"))
     _progress("the continuum twin of the section", quiet)
-    parts.extend(_twin_section(fields, run=run_continuum))
+    parts.extend(_twin_section(fields, run=run_continuum, release=a.release))
     parts.append("<h2 id='observations'>Paper observations (SPEC §2) beside this run</h2>")
     parts.append(_table([(r["quantity"], r["paper"], r["paper_scale"], r["run"], r["run_scale"],
                           r["regime"]) for r in obs],

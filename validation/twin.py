@@ -550,6 +550,17 @@ def _twin_run(name, label, setup, dem, dp_static=None) -> TwinRun:
                    q_run_mean_m_s=_mean_rate(tf), wall_time_s=res.wall_time_s)
 
 
+def usable_release_j(result) -> bool:
+    """Whether a release-phase fit (``SlabClosureResult``) gives the twin its J: finite, > 0."""
+    return math.isfinite(result.j_closure) and result.j_closure > 0
+
+
+def release_j_source(which: str, result) -> str:
+    """How the twin names a J from the release phases ``which`` of the slabs."""
+    return (f"{which} of the slabs: J = {result.j_closure:.4g} "
+            f"[{result.j_ci[0]:.4g}, {result.j_ci[1]:.4g}]")
+
+
 def dem_j(run_dir) -> tuple[float, str]:
     """J for the twin from the run itself: the release-phase fit on the slabs, else the
     Eulerian fit (validation/closure.py); ParameterError when neither gives one."""
@@ -562,9 +573,8 @@ def dem_j(run_dir) -> tuple[float, str]:
             slabs = load_slabs(run_dir)
             settings, which = run_release_settings(slabs)
             r = slab_closure(slabs, settings, keep_samples=False)
-            if math.isfinite(r.j_closure) and r.j_closure > 0:
-                return float(r.j_closure), (f"{which} of the slabs: J = {r.j_closure:.4g} "
-                                            f"[{r.j_ci[0]:.4g}, {r.j_ci[1]:.4g}]")
+            if usable_release_j(r):
+                return float(r.j_closure), release_j_source(which, r)
             reason = f"slab fit gave J = {r.j_closure:.4g}"
         except (ParameterError, SlabsError, ValueError) as err:
             reason = str(err)
@@ -580,8 +590,10 @@ def dem_j(run_dir) -> tuple[float, str]:
 
 
 def compare_twin(run_dir, J: float | None = None, variants: bool = True,
-                 progress=None, cells_per_bin: int | None = None) -> TwinComparison:
-    """Build the twin of the run in ``run_dir``, run it (and its variants), compare per cycle."""
+                 progress=None, cells_per_bin: int | None = None,
+                 j_source: str = "given (--J)") -> TwinComparison:
+    """Build the twin of the run in ``run_dir``, run it (and its variants), compare per cycle.
+    ``J`` None: the run's own (:func:`dem_j`); else ``J``, named ``j_source``."""
     def step(msg):
         if progress is not None:
             progress(msg)
@@ -596,7 +608,7 @@ def compare_twin(run_dir, J: float | None = None, variants: bool = True,
         step("J from the run (release phases of the slabs)")
         J, source = dem_j(run_dir)
     else:
-        source = "given (--J)"
+        source = j_source
     setup = twin_setup(dem, config, J, source, cells_per_bin=cells_per_bin)
     step(f"twin: {setup.params.n_cells} cells over {setup.column_length_m * 1e3:.3g} mm, "
          f"{setup.duration_s * 1e3:.4g} ms")
