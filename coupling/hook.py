@@ -416,10 +416,7 @@ class AirCoupling:
         x = engine.positions()
         v = engine.velocities()
         r = engine.radii()
-        n = x.shape[0]
-        if self._slot.shape[0] != n:
-            self._slot = np.empty(n, dtype=np.intp)
-            self._lower = np.empty(n)
+        self._size_bead_buffers(x.shape[0])
         if self._two_bins is None:
             # one kernel choice for all ranks: the reduced arrays must have the same length
             # everywhere (a rank without beads, or with only small ones, would choose
@@ -445,14 +442,17 @@ class AirCoupling:
                                        self.face_advection)
         return x, r
 
+    def _size_bead_buffers(self, n: int) -> None:
+        """The binning's per-bead outputs (slot, volume in it) for the n local beads."""
+        if self._slot.shape[0] != n:
+            self._slot = np.empty(n, dtype=np.intp)
+            self._lower = np.empty(n)
+
     def _bin_and_refresh(self, engine, dt_sub_s, substeps) -> None:
         """:meth:`_bin` then :meth:`_refresh` in one compiled call (one rank, every bead
         within two bins), with the same numbers."""
         x = engine.positions()
-        n = x.shape[0]
-        if self._slot.shape[0] != n:
-            self._slot = np.empty(n, dtype=np.intp)
-            self._lower = np.empty(n)
+        self._size_bead_buffers(x.shape[0])
         col = self.column
         out_a, out_b = self._force_fields(engine)
         smallest = air_bin_and_refresh(engine.velocities(), int(self.through_cone),
